@@ -1,0 +1,1 @@
+"""jaxsph: differentiable incompressible SPH (ISPH) in JAX."""

@@ -1,0 +1,141 @@
+"""Diagnostics and comparison with the laboratory data.
+
+- surge front: leading edge of the fluid, ``max x_i + dr/2`` over fluid particles, measured from the
+  inner face of the left wall (so ``Z = x / W = 1`` at t = 0);
+- residual column height at the left wall and water height at a gauge: ``max y_i + dr/2`` over fluid
+  particles whose centre lies within ``dr`` of the gauge line (for the left wall, of ``x = dr``);
+- errors, eqs. (20)-(21): ``MRE = mean |e - s| / |e| * 100`` (points with ``e = 0`` left out),
+  ``RMSE = sqrt(mean (e - s)^2)`` and ``NRMSE = RMSE / (max e - min e) * 100``, computed in each data
+  file's own normalisation at the data's times (the simulated series is interpolated linearly).
+
+The data files are copies of ``shared/data/dambreak`` (each keeps its citation in its header).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import math
+from typing import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from .particles import FLUID
+
+__all__ = ["front", "height_at", "Dataset", "DATASETS", "load_csv", "datasets_for", "errors",
+           "compare"]
+
+G = 9.81
+
+
+def front(pos, kind, dr):
+    """Surge-front position [m]: ``max x_i + dr/2`` over fluid particles. pos ``(n, 2)``, kind ``(n,)``."""
+    return jnp.max(jnp.where(kind == FLUID, pos[:, 0], -jnp.inf)) + 0.5 * dr
+
+
+def height_at(pos, kind, x, dr):
+    """Water height [m] at ``x``: ``max y_i + dr/2`` over fluid particles with ``|x_i - x| < dr`` (0 if dry)."""
+    near = (kind == FLUID) & (jnp.abs(pos[:, 0] - x) < dr)
+    return jnp.maximum(jnp.max(jnp.where(near, pos[:, 1] + 0.5 * dr, 0.0)), 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """One data file and how to read it.
+
+    ``to_time(T, W, H)`` gives t [s] from the file's time column; ``normalise(v, W, H)`` maps a simulated
+    value in m to the file's unit (W, H: the column's width and height).
+    """
+
+    key: str
+    filename: str
+    scene: str
+    quantity: str  # "front" or "height_left"
+    to_time: Callable
+    normalise: Callable
+    experimental: bool = True
+    unit: str = ""
+
+    def load(self):
+        """``(T, V)`` columns of the file, as printed."""
+        return load_csv(self.filename)
+
+
+def load_csv(filename: str):
+    """Read a ``#``-commented two-column CSV from the package data (or a path). Returns ``(x, y)``.
+
+    Raises ``ValueError`` naming the file for a missing or malformed one.
+    """
+    try:
+        ref = importlib.resources.files("jaxsph") / "data" / filename
+        text = ref.read_text() if ref.is_file() else open(filename).read()
+    except OSError as exc:
+        raise ValueError(f"data file: cannot read {filename!r}: {exc}") from None
+    rows = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    try:
+        body = np.array([[float(v) for v in ln.split(",")] for ln in rows[1:]])
+    except ValueError:
+        raise ValueError(f"data file: {filename!r} has a non-numeric row") from None
+    if body.ndim != 2 or body.shape[1] != 2 or len(body) < 2:
+        raise ValueError(f"data file: {filename!r} needs a header and at least two rows of two columns")
+    return body[:, 0], body[:, 1]
+
+
+def _ts(W, H):  # T = t sqrt(2 g / W)
+    return math.sqrt(2 * G / W)
+
+
+DATASETS = {
+    d.key: d
+    for d in [
+        Dataset("ko1996_front_pysph", "koshizuka_oka_1996_front_pysph.csv", "koshizuka-oka", "front",
+                lambda T, W, H: T / _ts(W, H), lambda x, W, H: x / W, unit="Z = x/L"),
+        Dataset("ko1996_front_lobovsky", "koshizuka_oka_1996_front_lobovsky2014fig12_aquagpusph.csv",
+                "koshizuka-oka", "front", lambda T, W, H: T / math.sqrt(G / H),
+                lambda x, W, H: (x - W) / H, unit="Z = (x - L)/H"),
+        Dataset("ko1996_height", "koshizuka_oka_1996_height_smoothedparticles.csv", "koshizuka-oka",
+                "height_left", lambda T, W, H: T / _ts(W, H), lambda y, W, H: y / (2 * W), unit="H = h/(2L)"),
+        Dataset("ko1996_mps_front", "koshizuka_oka_1996_mps_front_pysph.csv", "koshizuka-oka", "front",
+                lambda T, W, H: T / _ts(W, H), lambda x, W, H: x / W, experimental=False, unit="Z = x/L"),
+        Dataset("cruchaga2007_front", "cruchaga_2007_front_ethersph.csv", "cruchaga", "front",
+                lambda T, W, H: T, lambda x, W, H: x / 0.114, unit="Z = x/0.114"),
+        Dataset("cruchaga2007_front_bcynuaa", "cruchaga_2007_front_bcynuaa_ethersph.csv", "cruchaga", "front",
+                lambda T, W, H: T, lambda x, W, H: x, unit="x [m]"),
+    ]
+}
+
+
+def datasets_for(scene_name: str) -> list[Dataset]:
+    """The data files that apply to a scene preset (none for a generic scene)."""
+    return [d for d in DATASETS.values() if d.scene == scene_name]
+
+
+def errors(exp, sim) -> dict:
+    """MRE [%], RMSE, NRMSE [%] of ``sim`` against ``exp`` (same points), eqs. (20)-(21)."""
+    exp = np.asarray(exp, float)
+    sim = np.asarray(sim, float)
+    nz = np.abs(exp) > 1e-12
+    mre = float(np.mean(np.abs(exp[nz] - sim[nz]) / np.abs(exp[nz])) * 100) if nz.any() else float("nan")
+    rmse = float(np.sqrt(np.mean((exp - sim) ** 2)))
+    span = float(exp.max() - exp.min())
+    return {"mre": mre, "rmse": rmse, "nrmse": rmse / span * 100 if span > 0 else float("nan"),
+            "n_points": int(len(exp))}
+
+
+def compare(dataset: Dataset, t, series, column) -> dict | None:
+    """Errors of a simulated series (``t`` [s], ``series`` [m]) against one data file, in its units.
+
+    Only data points with ``t <= t[-1]`` are used; ``None`` if fewer than two remain.
+    """
+    W, H = column
+    T, V = dataset.load()
+    td = dataset.to_time(T, W, H)
+    keep = td <= t[-1] + 1e-9
+    if keep.sum() < 2:
+        return None
+    sim = dataset.normalise(np.interp(td[keep], t, series), W, H)
+    out = errors(V[keep], sim)
+    out.update(file=dataset.filename, quantity=dataset.quantity, unit=dataset.unit,
+               experimental=dataset.experimental)
+    return out

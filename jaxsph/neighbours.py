@@ -1,0 +1,156 @@
+"""Cell-list (linked-list) neighbour search, jit-compiled, with fixed capacities.
+
+The domain is covered by square cells at least as wide as the search radius; a particle's neighbours
+are among the particles of the 3 x 3 cells around its own. Capacities are static (``cell_capacity``
+particles per cell, ``max_neighbours`` per particle) and the result is a padded index array. Every
+way a capacity can be exceeded is detected and returned as a flag (never silently dropped): the caller
+checks the flags after the step and re-runs with larger buffers (see ``simulate``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+__all__ = ["Grid", "Neighbours", "build_neighbours", "brute_force_neighbours", "make_grid"]
+
+
+class Grid(eqx.Module):
+    """A fixed cell grid (all fields static: a change recompiles).
+
+    Cells are ``cell`` wide; cell ``(ix, iy)`` covers ``origin + [ix, ix+1) * cell`` x ``[iy, iy+1) * cell``.
+    """
+
+    origin: tuple[float, float] = eqx.field(static=True)
+    cell: float = eqx.field(static=True)
+    shape: tuple[int, int] = eqx.field(static=True)
+    cell_capacity: int = eqx.field(static=True)
+    max_neighbours: int = eqx.field(static=True)
+
+    @property
+    def n_cells(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    def grown(self, cells: bool, neighbours: bool) -> "Grid":
+        """The same grid with the overflowed capacities enlarged by half."""
+        return Grid(
+            self.origin,
+            self.cell,
+            self.shape,
+            self.cell_capacity + (max(2, self.cell_capacity // 2) if cells else 0),
+            self.max_neighbours + (max(4, self.max_neighbours // 2) if neighbours else 0),
+        )
+
+
+def make_grid(lo, hi, radius: float, dr: float, cell_capacity: int | None = None,
+              max_neighbours: int | None = None) -> Grid:
+    """A grid covering the box ``lo``..``hi`` (m) with cells of side ``radius`` (>= search radius).
+
+    Default capacities come from the lattice density 1/dr^2 with a margin for compression; they are
+    only starting values: an overflow is detected and the run grows them.
+    """
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    shape = tuple(int(v) for v in np.maximum(np.ceil((hi - lo) / radius), 1))
+    per_cell = (radius / dr) ** 2
+    if cell_capacity is None:
+        cell_capacity = int(math.ceil(per_cell * 1.25)) + 2
+    if max_neighbours is None:
+        max_neighbours = int(math.ceil(math.pi * per_cell * 1.4)) + 4
+    return Grid((float(lo[0]), float(lo[1])), float(radius), shape, cell_capacity, max_neighbours)
+
+
+class Neighbours(eqx.Module):
+    """Padded neighbour lists.
+
+    Attributes:
+        idx: ``(n, k)`` neighbour indices (self excluded); unused slots hold ``n``.
+        count: ``(n,)`` number of neighbours found (may exceed ``k`` on overflow).
+        cell_overflow: a cell held more particles than ``cell_capacity``.
+        neighbour_overflow: a particle had more than ``max_neighbours`` neighbours.
+        outside: a live particle lay outside the grid (it has no neighbours).
+        radius_too_large: the search radius exceeded the cell size (3 x 3 cells would miss pairs).
+    """
+
+    idx: Int[Array, "n k"]
+    count: Int[Array, " n"]
+    cell_overflow: Bool[Array, ""]
+    neighbour_overflow: Bool[Array, ""]
+    outside: Bool[Array, ""]
+    radius_too_large: Bool[Array, ""]
+
+    @property
+    def valid(self) -> Bool[Array, "n k"]:
+        """``(n, k)`` True where ``idx`` names a real neighbour."""
+        return self.idx < self.idx.shape[0]
+
+    @property
+    def overflow(self) -> Bool[Array, ""]:
+        return self.cell_overflow | self.neighbour_overflow
+
+
+def build_neighbours(pos: Float[Array, "n 2"], mask: Bool[Array, " n"], radius, grid: Grid) -> Neighbours:
+    """All pairs ``|r_i - r_j| < radius`` among live particles, by a cell list.
+
+    Particles are sorted by cell index and laid into a dense ``(cells, cell_capacity)`` table; the
+    ``9 * cell_capacity`` candidates of a particle are read from its 3 x 3 cells, filtered by distance
+    and compacted (in cell order) into ``max_neighbours`` slots.
+    """
+    n = pos.shape[0]
+    nx, ny = grid.shape
+    cap, kmax = grid.cell_capacity, grid.max_neighbours
+    ij = jnp.floor((pos - jnp.asarray(grid.origin)) / grid.cell).astype(jnp.int32)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+    live = mask & inside
+    cell_id = jnp.where(live, ij[:, 0] + nx * ij[:, 1], grid.n_cells)  # sentinel cell for the rest
+    order = jnp.argsort(cell_id, stable=True)
+    sorted_id = cell_id[order]
+    start = jnp.searchsorted(sorted_id, jnp.arange(grid.n_cells + 1), side="left")
+    counts = start[1:] - start[:-1]
+
+    # dense cell table (n_cells + 1, cap) of particle indices (n = empty); the sentinel row stays empty
+    slot = jnp.arange(n) - start[sorted_id]
+    table = jnp.full((grid.n_cells + 1, cap), n, jnp.int32)
+    table = table.at[sorted_id, slot].set(order.astype(jnp.int32), mode="drop").at[grid.n_cells].set(n)
+    far = jnp.asarray(jnp.inf, pos.dtype)
+    tx = jnp.append(pos[:, 0], far)[table]
+    ty = jnp.append(pos[:, 1], far)[table]
+
+    offs = np.array([(dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1)], np.int32)  # (9, 2)
+    nbx = ij[:, :1] + offs[None, :, 0]
+    nby = ij[:, 1:] + offs[None, :, 1]
+    nb_ok = (nbx >= 0) & (nbx < nx) & (nby >= 0) & (nby < ny) & live[:, None]
+    nb_id = jnp.where(nb_ok, nbx + nx * nby, grid.n_cells)  # (n, 9)
+    cand = table[nb_id].reshape(n, -1)  # (n, 9 cap)
+    dx = tx[nb_id].reshape(n, -1) - pos[:, :1]
+    dy = ty[nb_id].reshape(n, -1) - pos[:, 1:]
+    ok = (dx * dx + dy * dy < radius**2) & (cand != jnp.arange(n)[:, None])
+
+    rank = jnp.cumsum(ok, axis=1) - 1
+    count = jnp.sum(ok, axis=1)
+    dest = jnp.where(ok & (rank < kmax), rank, kmax)
+    rows = jnp.broadcast_to(jnp.arange(n)[:, None], dest.shape)
+    idx = jnp.full((n, kmax + 1), n, jnp.int32).at[rows, dest].set(jnp.where(ok, cand, n).astype(jnp.int32))
+    return Neighbours(
+        idx=idx[:, :kmax],
+        count=count,
+        cell_overflow=jnp.max(counts[: grid.n_cells]) > cap,
+        neighbour_overflow=jnp.max(count) > kmax,
+        outside=jnp.any(mask & ~inside),
+        radius_too_large=jnp.asarray(radius > grid.cell),
+    )
+
+
+def brute_force_neighbours(pos, mask, radius) -> list[set[int]]:
+    """Reference all-pairs search (numpy, O(n^2)): for each particle the set of neighbour indices."""
+    pos = np.asarray(pos)
+    mask = np.asarray(mask)
+    d2 = np.sum((pos[:, None] - pos[None]) ** 2, axis=-1)
+    close = (d2 < float(radius) ** 2) & mask[:, None] & mask[None, :]
+    np.fill_diagonal(close, False)
+    return [set(np.nonzero(row)[0].tolist()) for row in close]

@@ -1,0 +1,99 @@
+"""SPH operators on padded neighbour lists: density, pressure gradient, viscous term, Laplacian weights.
+
+All sums run over the ``(n, k)`` neighbour slots; empty slots (index ``n``) contribute nothing.
+Notation: ``r_ij = r_i - r_j``, ``grad_i W_ij = W'(|r_ij|) r_ij / |r_ij|``, ``eta = 0.1 h``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from .kernels import Kernel
+from .neighbours import Neighbours
+
+__all__ = ["Pairs", "gather", "make_pairs", "density", "pressure_gradient", "viscous_acceleration",
+           "laplacian_weights"]
+
+
+def gather(x, idx):
+    """``x[idx]`` with out-of-range indices (padding) reading 0. ``x``: ``(n, ...)``, idx ``(n, k)``."""
+    return x.at[idx].get(mode="fill", fill_value=0)
+
+
+class Pairs(eqx.Module):
+    """Pair geometry for one neighbour list.
+
+    Attributes:
+        idx: ``(n, k)`` neighbour indices; valid: ``(n, k)`` real pairs.
+        rij: ``(n, k, 2)`` ``r_i - r_j``;  r: ``(n, k)`` ``|r_ij|`` (1 on empty slots).
+        w: ``(n, k)`` ``W(r_ij)``;  dw: ``(n, k)`` ``W'(r_ij)``;  grad: ``(n, k, 2)`` ``grad_i W_ij``.
+        w0: ``W(0)``, the self contribution.
+        h: smoothing length.
+    """
+
+    idx: Array
+    valid: Bool[Array, "n k"]
+    rij: Float[Array, "n k 2"]
+    r: Float[Array, "n k"]
+    w: Float[Array, "n k"]
+    dw: Float[Array, "n k"]
+    grad: Float[Array, "n k 2"]
+    w0: Float[Array, ""]
+    h: Float[Array, ""]
+
+
+def make_pairs(pos: Float[Array, "n 2"], nbrs: Neighbours, kernel: Kernel, h) -> Pairs:
+    """Kernel values and gradients for every listed pair (padding slots zeroed)."""
+    valid = nbrs.valid
+    rij = pos[:, None, :] - gather(pos, nbrs.idx)
+    r2 = jnp.sum(rij**2, axis=-1)
+    r = jnp.sqrt(jnp.where(valid, r2, 1.0))  # safe: listed pairs are distinct particles
+    w = jnp.where(valid, kernel.w(r, h), 0.0)
+    dw = jnp.where(valid, kernel.dw(r, h), 0.0)
+    grad = (dw / r)[..., None] * rij
+    return Pairs(nbrs.idx, valid, rij, r, w, dw, grad, kernel.w(jnp.zeros(()), h), jnp.asarray(h))
+
+
+def density(pairs: Pairs, mass: Float[Array, " n"]) -> Float[Array, " n"]:
+    """Summation density, eq. (10): ``rho_i = m_i W(0) + sum_j m_j W_ij``."""
+    return mass * pairs.w0 + jnp.sum(gather(mass, pairs.idx) * pairs.w, axis=1)
+
+
+def pressure_gradient(pairs: Pairs, p, rho, mass) -> Float[Array, "n 2"]:
+    """Symmetric pressure gradient, eq. (7): ``(grad p / rho)_i = sum_j m_j (p_i/rho_i^2 + p_j/rho_j^2) grad_i W_ij``."""
+    pr = p / rho**2
+    coef = gather(mass, pairs.idx) * (pr[:, None] + gather(pr, pairs.idx))
+    return jnp.sum(coef[..., None] * pairs.grad, axis=1)
+
+
+def _f_ij(pairs: Pairs):
+    """``F_ij = r_ij . grad_i W_ij / (|r_ij|^2 + eta^2)`` (<= 0), eta = 0.1 h."""
+    eta2 = (0.1 * pairs.h) ** 2
+    return pairs.r * pairs.dw / (pairs.r**2 + eta2)
+
+
+def viscous_acceleration(pairs: Pairs, vel, rho, mass, nu) -> Float[Array, "n 2"]:
+    """Laminar viscous term, eq. (8), with ``mu_i = rho_i nu``:
+
+    ``(nu lap u)_i = sum_j 4 m_j (mu_i + mu_j) F_ij / (rho_i + rho_j)^2 (u_i - u_j)
+                   = sum_j 4 m_j nu F_ij / (rho_i + rho_j) (u_i - u_j)``.
+    """
+    rho_j = gather(rho, pairs.idx)
+    rsum = rho[:, None] + rho_j
+    coef = 4.0 * gather(mass, pairs.idx) * nu * rsum * _f_ij(pairs) / rsum**2
+    uij = vel[:, None, :] - gather(vel, pairs.idx)
+    return jnp.sum(jnp.where(pairs.valid, coef, 0.0)[..., None] * uij, axis=1)
+
+
+def laplacian_weights(pairs: Pairs, rho, mass) -> Float[Array, "n k"]:
+    """Symmetric weights ``a_ij = m_i m_j 8 (-F_ij) / (rho_i + rho_j)^2 >= 0`` of the Shao-Lo Laplacian.
+
+    The Shao & Lo (2003) form of ``div(grad p / rho)`` is
+    ``L(p)_i = sum_j m_j 8 / (rho_i + rho_j)^2 F_ij (p_i - p_j) = -(1/m_i) sum_j a_ij (p_i - p_j)``;
+    row ``i`` scaled by ``m_i`` has the symmetric weights returned here (``a_ij = a_ji``).
+    """
+    rho_j = gather(rho, pairs.idx)
+    a = -8.0 * mass[:, None] * gather(mass, pairs.idx) * _f_ij(pairs) / (rho[:, None] + rho_j) ** 2
+    return jnp.where(pairs.valid, a, 0.0)

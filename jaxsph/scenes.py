@@ -1,0 +1,272 @@
+"""Scenes: a rectangular dam break (optionally behind a lifting gate), its two laboratory presets, and a
+hydrostatic tank.
+
+Geometry (all lengths in m). The tank's inner faces are ``x = 0`` (left), ``x = L_eff`` (right) and
+``y = 0`` (bottom); the top is open. Particles sit on one square lattice of spacing ``dr``: fluid at
+``((i + 1/2) dr, (j + 1/2) dr)``, the wall row half a spacing outside each face and ``n_dummy`` rows of
+dummy particles behind it (two for the cubic spline at ``h = 1.2 dr``, as in the paper; as many as the
+kernel support needs otherwise). A dummy takes the pressure of the wall particle on its normal line
+(for the corner blocks: the corner wall particle). The gate of case 2 is a wall row at ``x = W + dr/2``
+with dummies behind it, lifted at ``gate_speed``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from .kernels import KERNELS, Kernel
+from .neighbours import Grid, make_grid
+from .particles import DUMMY, FLUID, PAD, WALL, Particles
+
+__all__ = ["Scene", "dam_break", "koshizuka_oka", "cruchaga", "hydrostatic", "get_scene", "SCENES",
+           "lattice_mass", "PAPER_COUNTS"]
+
+# Total particles (fluid + wall + dummy) reported by the paper, per dr.
+PAPER_COUNTS = {
+    "koshizuka-oka": {0.003: 5953, 0.004: 3531, 0.006: 1834, 0.008: 1165},
+    "cruchaga": {0.003: 2479, 0.004: 1621, 0.006: 886, 0.008: 636},
+}
+
+H_RATIO_RANGE = (1.0, 2.0)
+
+
+def _check_positive(name, value, upper=None):
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: must be a positive number, got {value!r}")
+    if upper is not None and value > upper:
+        raise ValueError(f"{name}: {value} is too large; allowed range (0, {upper}]")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """A rectangular water column in a rectangular open tank.
+
+    Attributes:
+        name: scene name (``dam-break``, ``koshizuka-oka``, ``cruchaga``, ``hydrostatic``).
+        column: ``(W, H)`` width and height of the water column against the left wall.
+        tank: ``(L, H_t)`` tank length and wall height.
+        dr: particle spacing.
+        kernel: kernel name;  h_ratio: ``h / dr``;  nu: kinematic viscosity (0: inviscid).
+        gate_speed: lifting speed of a gate at ``x = W`` [m/s]; ``None``: released instantly (no gate).
+        gauge_x: x of the water-height gauge (m from the left face).
+        t_end: default end time [s].
+        released: False for a tank at rest (hydrostatic); only changes reporting.
+    """
+
+    name: str
+    column: tuple[float, float]
+    tank: tuple[float, float]
+    dr: float
+    kernel: str = "cubic"
+    h_ratio: float = 1.2
+    nu: float = 1e-6
+    gate_speed: float | None = None
+    gauge_x: float | None = None
+    t_end: float = 0.42
+    released: bool = True
+
+    def __post_init__(self):
+        _check_positive("dr", self.dr, upper=min(self.column) / 4)
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel: unknown kernel {self.kernel!r}; allowed: {', '.join(KERNELS)}")
+        lo, hi = H_RATIO_RANGE
+        if not (lo <= self.h_ratio <= hi):
+            raise ValueError(f"h_ratio: {self.h_ratio} outside the supported range [{lo}, {hi}]")
+        for what, pair in (("column", self.column), ("tank", self.tank)):
+            if len(pair) != 2:
+                raise ValueError(f"{what}: expected two numbers (width height), got {pair!r}")
+            for v in pair:
+                _check_positive(what, v)
+        if self.column[0] > self.tank[0] + 1e-12 or self.column[1] > self.tank[1] + 1e-12:
+            raise ValueError(f"column: {self.column[0]} x {self.column[1]} m does not fit the tank "
+                             f"{self.tank[0]} x {self.tank[1]} m")
+        if self.gate_speed is not None and not (math.isfinite(self.gate_speed) and self.gate_speed > 0):
+            raise ValueError(f"gate_speed: must be > 0 m/s (or no gate), got {self.gate_speed!r}")
+        if self.gate_speed is not None and self.column[0] > self.tank[0] - 4 * self.dr:
+            raise ValueError("gate_speed: a gate needs the column narrower than the tank by 4 dr")
+        if self.nu < 0 or not math.isfinite(self.nu):
+            raise ValueError(f"nu: must be >= 0 m^2/s, got {self.nu!r}")
+        _check_positive("t_end", self.t_end)
+
+    def replace(self, **kw) -> "Scene":
+        return dataclasses.replace(self, **kw)
+
+    @property
+    def n_dummy(self) -> int:
+        """Rows of dummy particles: enough for the wall row's full kernel support, at least two."""
+        return max(2, math.floor(Kernel(self.kernel).support * self.h_ratio + 1e-9))
+
+    @property
+    def n_cols(self) -> tuple[int, int]:
+        """Fluid lattice size ``(nx, ny)``: ``floor(W/dr)`` x ``floor(H/dr)``."""
+        return (math.floor(self.column[0] / self.dr + 1e-9), math.floor(self.column[1] / self.dr + 1e-9))
+
+    @property
+    def tank_cells(self) -> tuple[int, int]:
+        return (round(self.tank[0] / self.dr), round(self.tank[1] / self.dr))
+
+    @property
+    def length(self) -> float:
+        """Effective tank length ``L_eff`` (inner face of the right wall) on the lattice."""
+        return self.tank_cells[0] * self.dr
+
+    @property
+    def velocity_scale(self) -> float:
+        """Largest expected speed: ``2 sqrt(g H)`` (Ritter front speed), or the gate speed if larger."""
+        u = 2.0 * math.sqrt(9.81 * self.column[1])
+        return max(u, self.gate_speed or 0.0)
+
+    def lattice(self):
+        """Host-side particle lattice: ``(pos (m, 2), kind (m,), wall_of (m,), moving (m,))`` (numpy)."""
+        dr, nd = self.dr, self.n_dummy
+        nx, ny = self.n_cols
+        nL, nH = self.tank_cells
+        sites, kinds, owners_ij, moving = [], [], [], []
+
+        ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        fluid_ij = np.stack([ii.ravel(), jj.ravel()], 1)
+
+        ii, jj = np.meshgrid(np.arange(-(nd + 1), nL + nd + 1), np.arange(-(nd + 1), nH), indexing="ij")
+        ij = np.stack([ii.ravel(), jj.ravel()], 1)
+        interior = (ij[:, 0] >= 0) & (ij[:, 0] < nL) & (ij[:, 1] >= 0)
+        ij = ij[~interior]
+        layer = np.maximum.reduce([-ij[:, 0] - 1, ij[:, 0] - nL, -ij[:, 1] - 1])
+        wall_ij = np.stack([np.clip(ij[:, 0], -1, nL), np.maximum(ij[:, 1], -1)], 1)
+        tank = (ij, np.where(layer == 0, WALL, DUMMY), wall_ij)
+
+        parts = [(fluid_ij, np.full(len(fluid_ij), FLUID), fluid_ij, False), (*tank, False)]
+        if self.gate_speed is not None:
+            ng = ny + nd + 2
+            gi, gj = np.meshgrid(nx + np.arange(nd + 1), np.arange(ng), indexing="ij")
+            gij = np.stack([gi.ravel(), gj.ravel()], 1)
+            gkind = np.where(gij[:, 0] == nx, WALL, DUMMY)
+            parts.append((gij, gkind, np.stack([np.full(len(gij), nx), gij[:, 1]], 1), True))
+
+        offset = 0
+        owners = []
+        for ij_, kind_, own_ij, mov in parts:
+            lookup = {tuple(s): offset + k for k, s in enumerate(ij_.tolist())}
+            owners.append(np.array([lookup[tuple(s)] for s in own_ij.tolist()], np.int64))
+            sites.append(ij_)
+            kinds.append(kind_)
+            moving.append(np.full(len(ij_), mov))
+            offset += len(ij_)
+        ij = np.concatenate(sites)
+        pos = (ij + 0.5) * dr
+        return pos, np.concatenate(kinds).astype(np.int32), np.concatenate(owners), np.concatenate(moving)
+
+    def counts(self) -> dict:
+        """Particle counts by kind, and the paper's total for this preset and spacing (if any)."""
+        _, kind, _, _ = self.lattice()
+        c = {"fluid": int(np.sum(kind == FLUID)), "wall": int(np.sum(kind == WALL)),
+             "dummy": int(np.sum(kind == DUMMY))}
+        c["total"] = c["fluid"] + c["wall"] + c["dummy"]
+        paper = PAPER_COUNTS.get(self.name, {})
+        c["paper_total"] = next((v for k, v in paper.items() if abs(k - self.dr) < 1e-9), None)
+        return c
+
+    def grid(self, t_end: float | None = None, h_ratio_max: float | None = None) -> Grid:
+        """A neighbour grid covering everything the scene can reach by ``t_end`` (the gate's travel
+        included), with cells as wide as the kernel support at ``h_ratio_max`` (default: ``h_ratio``)."""
+        t_end = self.t_end if t_end is None else t_end
+        hr = max(self.h_ratio, h_ratio_max or 0.0)
+        radius = Kernel(self.kernel).support * hr * self.dr
+        margin = (self.n_dummy + 2) * self.dr
+        # open tank: a jet thrown up a wall at the Ritter speed 2 sqrt(g H) rises up to 2 H
+        top = max(self.tank[1], self.column[1]) + 3.0 * self.column[1]
+        if self.gate_speed is not None:
+            top += (self.n_cols[1] + self.n_dummy + 2) * self.dr + self.gate_speed * t_end
+        return make_grid((-margin, -margin), (self.length + margin, top), radius, self.dr)
+
+    def particles(self, h_ratio=None, capacity: int | None = None, dtype=None) -> Particles:
+        """The initial particles, padded to ``capacity`` rows (default: the live count).
+
+        Masses follow eq. (9), ``m = rho0 / sum_j W_ij``, with the sum over a complete lattice
+        neighbourhood (see ``lattice_mass``); ``h_ratio`` may be a traced value.
+        """
+        pos, kind, owner, moving = self.lattice()
+        m = len(pos)
+        n = m if capacity is None else capacity
+        if n < m:
+            raise ValueError(f"capacity: {n} is smaller than the scene's {m} particles")
+        pad = n - m
+        dtype = dtype or jnp.result_type(float)
+        hr = self.h_ratio if h_ratio is None else h_ratio
+        mass = lattice_mass(Kernel(self.kernel), hr, self.dr)
+        vel = np.zeros((m, 2))
+        if self.gate_speed is not None:
+            vel[moving, 1] = self.gate_speed
+        P = Particles(
+            pos=jnp.asarray(np.concatenate([pos, np.zeros((pad, 2))]), dtype),
+            vel=jnp.asarray(np.concatenate([vel, np.zeros((pad, 2))]), dtype),
+            rho=jnp.full((n,), 1000.0, dtype),
+            p=jnp.zeros((n,), dtype),
+            mass=jnp.where(jnp.arange(n) < m, mass, 0.0).astype(dtype),
+            kind=jnp.asarray(np.concatenate([kind, np.full(pad, PAD)]), jnp.int32),
+            wall_of=jnp.asarray(np.concatenate([owner, np.full(pad, n)]), jnp.int32),
+            moving=jnp.asarray(np.concatenate([moving, np.zeros(pad, bool)])),
+        )
+        return P
+
+
+def lattice_mass(kernel: Kernel, h_ratio, dr: float, rho0: float = 1000.0):
+    """Eq. (9), ``m = rho0 / sum_j W(|r_i - r_j|, h)``, summed over a complete square lattice.
+
+    The paper writes the sum per particle. Taken literally at the free surface and along walls that
+    makes particles with a truncated support heavier (by up to 1/0.6 on a corner) and leaves the rows
+    beneath them over-dense at t = 0 (measured: 5.7 % in case 1 at dr = 0.008), which the density-invariant
+    PPE reads as compression and answers with a spurious pressure pulse. With the complete-lattice sum
+    every particle has the mass ``rho0 * dr^2 * (1 + O(h))`` and interior particles start exactly at
+    ``rho0``. ``h_ratio`` may be traced: the mass then follows it differentiably.
+    """
+    h = h_ratio * dr
+    reach = math.ceil(kernel.support * 2.0 + 1)  # covers h_ratio up to 2
+    k = np.arange(-reach, reach + 1)
+    ox, oy = np.meshgrid(k, k)
+    r = jnp.asarray(np.hypot(ox, oy).ravel() * dr)
+    return rho0 / jnp.sum(kernel.w(r, h))
+
+
+def dam_break(column=(0.146, 0.292), tank=(0.584, 0.3), dr=0.008, **kw) -> Scene:
+    """A generic rectangular dam break (defaults: the geometry of case 1)."""
+    kw.setdefault("gauge_x", 0.3)
+    return Scene("dam-break", tuple(column), tuple(tank), dr, **kw)
+
+
+def koshizuka_oka(dr=0.008, **kw) -> Scene:
+    """Case 1: Koshizuka & Oka (1996), 0.146 x 0.292 m column in a 0.584 x 0.3 m tank, instant release;
+    height gauge at x = 0.3 m."""
+    kw.setdefault("gauge_x", 0.3)
+    kw.setdefault("t_end", 0.42)
+    return Scene("koshizuka-oka", (0.146, 0.292), (0.584, 0.3), dr, **kw)
+
+
+def cruchaga(dr=0.008, **kw) -> Scene:
+    """Case 2: Cruchaga, Celentano & Tezduyar (2007), 0.114 x 0.114 m column in a 0.42 x 0.44 m tank,
+    gate lifted at 0.86 m/s; height gauge at x = 0.27 m."""
+    kw.setdefault("gauge_x", 0.27)
+    kw.setdefault("gate_speed", 0.86)
+    kw.setdefault("t_end", 0.35)
+    return Scene("cruchaga", (0.114, 0.114), (0.42, 0.44), dr, **kw)
+
+
+def hydrostatic(width=0.2, depth=0.4, dr=0.01, **kw) -> Scene:
+    """A tank of water at rest, filled wall to wall (``width`` x ``depth``, walls ``1.25 depth`` high)."""
+    kw.setdefault("t_end", 1.0)
+    kw.setdefault("released", False)
+    return Scene("hydrostatic", (width, depth), (width, 1.25 * depth), dr, **kw)
+
+
+SCENES = {"dam-break": dam_break, "koshizuka-oka": koshizuka_oka, "cruchaga": cruchaga,
+          "hydrostatic": hydrostatic}
+
+
+def get_scene(name: str, **kw) -> Scene:
+    """A scene by name; ``ValueError`` naming the allowed scenes for an unknown one."""
+    if name not in SCENES:
+        raise ValueError(f"scene: unknown scene {name!r}; allowed: {', '.join(SCENES)}")
+    return SCENES[name](**{k: v for k, v in kw.items() if v is not None})

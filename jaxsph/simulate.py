@@ -1,0 +1,243 @@
+"""Rollouts: a pure ``lax.scan`` over steps (``rollout``) and the host driver ``simulate`` that runs a
+scene frame by frame, shows progress, handles capacity overflow and collects diagnostics.
+
+A frame is ``n_sub`` steps compiled into one function; between frames the driver reads the step flags.
+If a neighbour or cell capacity was exceeded anywhere in a frame, the frame is thrown away, the grid's
+capacities are enlarged and the frame is re-run from its start, so a result never depends on a
+capacity having been hit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .diagnostics import compare, datasets_for, front, height_at
+from .kernels import Kernel
+from .neighbours import Grid
+from .particles import FLUID
+from .scenes import Scene
+from .step import Params, Physics, State, make_step, n_substeps, time_step
+
+__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup"]
+
+
+class SimulationError(RuntimeError):
+    """A run that cannot go on (non-finite values, a particle outside the grid). ``result`` holds
+    everything computed up to the failure."""
+
+    def __init__(self, message, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+def physics_for(scene: Scene, **kw) -> Physics:
+    """The static physics of a scene: viscous only if ``nu > 0``, moving walls only with a gate."""
+    return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
+                   moving_walls=scene.gate_speed is not None, **kw)
+
+
+def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2):
+    """Time stepping of a run: ``(n_frames, n_sub, dt)`` with ``n_frames * n_sub * dt = t_end``."""
+    n_frames = max(1, math.ceil(t_end / dt_out - 1e-9))
+    dt_max = time_step(scene.h_ratio * scene.dr, scene.velocity_scale, scene.nu, scene.nu > 0, cfl)
+    n_sub, dt = n_substeps(t_end / n_frames, dt_max)
+    return n_frames, n_sub, dt
+
+
+def rollout(step, state: State, params: Params, n_steps: int):
+    """``n_steps`` steps by ``lax.scan``: returns ``(final state, stacked StepInfo)``."""
+    return jax.lax.scan(lambda s, _: step(s, params), state, None, length=n_steps)
+
+
+def _frame_fn(step, n_sub: int, dr: float, gauge_x: float | None):
+    def frame(state, params):
+        state, info = rollout(step, state, params, n_sub)
+        P = state.particles
+        diag = jnp.stack([
+            front(P.pos, P.kind, dr),
+            height_at(P.pos, P.kind, dr, dr),
+            height_at(P.pos, P.kind, gauge_x, dr) if gauge_x is not None else jnp.nan,
+        ])
+        return state, info, diag
+
+    return jax.jit(frame)
+
+
+@dataclasses.dataclass
+class Result:
+    """A finished (or interrupted) run: time series at frame times, per-step solver records, snapshots."""
+
+    scene: Scene
+    params: dict
+    dt: float
+    n_sub: int
+    t: np.ndarray
+    front: np.ndarray
+    height_left: np.ndarray
+    height_gauge: np.ndarray
+    steps: dict
+    snapshots: list
+    compile_s: float
+    runtime_s: float
+    grid: Grid
+    notes: list
+    state: State | None = None
+    completed: bool = True
+
+    @property
+    def n_steps(self) -> int:
+        return int(len(self.steps["cg_iterations"]))
+
+    def errors(self) -> list[dict]:
+        """Errors against every data file that applies to the scene (see ``diagnostics.compare``)."""
+        out = []
+        for d in datasets_for(self.scene.name):
+            series = self.front if d.quantity == "front" else self.height_left
+            e = compare(d, self.t, series, self.scene.column)
+            if e is not None:
+                out.append(e)
+        return out
+
+    def cg_stats(self) -> dict:
+        it = self.steps["cg_iterations"]
+        return {"median": float(np.median(it)), "max": int(np.max(it)), "mean": float(np.mean(it)),
+                "max_residual": float(np.max(self.steps["cg_residual"])),
+                "unconverged_steps": int(np.sum(~self.steps["cg_converged"]))}
+
+    def summary(self) -> dict:
+        s = self.scene
+        return {
+            "scene": s.name, "dr": s.dr, "kernel": s.kernel, "h_ratio": s.h_ratio, "nu": s.nu,
+            "column": list(s.column), "tank": list(s.tank), "tank_length_lattice": s.length,
+            "gate_speed": s.gate_speed, "gauge_x": s.gauge_x, "t_end": float(self.t[-1]),
+            "particles": s.counts(), "dt": self.dt, "steps": self.n_steps,
+            "runtime_s": self.runtime_s, "compile_s": self.compile_s,
+            "steps_per_s": self.n_steps / self.runtime_s if self.runtime_s > 0 else None,
+            "cg": self.cg_stats(),
+            "cfl_max": float(np.max(self.steps["cfl"])),
+            "density_error_max": float(np.max(self.steps["density_error"])),
+            "density_error_mean": float(np.mean(self.steps["density_error_mean"])),
+            "grid": {"cell_capacity": self.grid.cell_capacity, "max_neighbours": self.grid.max_neighbours},
+            "completed": self.completed, "notes": self.notes,
+            "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
+            "height_gauge": self.height_gauge.tolist(), "errors": self.errors(),
+        }
+
+
+def _progress(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None = None,
+             dt_out: float = 0.005, cfl: float = 0.2, capacity: int | None = None,
+             grid: Grid | None = None, snapshot_times=None, progress: bool = True,
+             max_regrow: int = 8, dtype=None, **physics_kw) -> Result:
+    """Run ``scene`` to ``t_end`` (default: the scene's) and return a ``Result``.
+
+    Args:
+        params: traced parameters (default: the scene's ``h_ratio`` and ``nu``).
+        dt_out: output interval [s] (the time step is fitted to divide it).
+        cfl: Courant number of the time-step rule (``step.time_step``).
+        capacity: particle-array capacity (default: the live count).
+        grid: neighbour grid (default: ``scene.grid(t_end)``); its capacities grow on overflow.
+        snapshot_times: times [s] at which to keep the particles (default: 4 evenly spaced).
+        physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta`` ... of ``Physics``.
+    Raises:
+        SimulationError: on non-finite values or a particle outside the grid (``.result`` keeps the
+        series up to the last good frame).
+    """
+    t_end = scene.t_end if t_end is None else t_end
+    if not (isinstance(t_end, (int, float)) and t_end > 0):
+        raise ValueError(f"t_end: must be > 0 s, got {t_end!r}")
+    params = params or Params(scene.h_ratio, scene.nu)
+    n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl)
+    physics = physics_for(scene, **physics_kw)
+    grid = grid or scene.grid(t_end)
+    state = State(scene.particles(params.h_ratio, capacity, dtype), jnp.zeros((), dtype or float))
+    if snapshot_times is None:
+        snapshot_times = [t_end * k / 3 for k in range(4)]
+    snap_frames = {min(n_frames, round(ts / (t_end / n_frames))) for ts in snapshot_times}
+
+    notes, compile_s = [], 0.0
+
+    def compiled(grid):
+        nonlocal compile_s
+        t0 = time.perf_counter()
+        fn = _frame_fn(make_step(physics, grid, dt), n_sub, scene.dr, scene.gauge_x)
+        fn = fn.lower(state, params).compile()
+        compile_s += time.perf_counter() - t0
+        return fn
+
+    def snap(st):
+        P = st.particles
+        return {"t": float(st.t), "pos": np.asarray(P.pos), "p": np.asarray(P.p), "kind": np.asarray(P.kind)}
+
+    frame = compiled(grid)
+    P0 = state.particles
+    d0 = [float(front(P0.pos, P0.kind, scene.dr)), float(height_at(P0.pos, P0.kind, scene.dr, scene.dr)),
+          float(height_at(P0.pos, P0.kind, scene.gauge_x, scene.dr)) if scene.gauge_x is not None else math.nan]
+    series, infos = [d0], []
+    snapshots = [snap(state)] if 0 in snap_frames else []
+    runtime, regrows, done, error = 0.0, 0, 0, None
+    report_every = max(1, n_frames // 10)
+    while done < n_frames:
+        t0 = time.perf_counter()
+        new_state, info, diag = frame(state, params)
+        info = jax.tree_util.tree_map(np.asarray, info)
+        diag = np.asarray(diag)
+        runtime += time.perf_counter() - t0
+        if info.overflow.any():
+            if regrows >= max_regrow:
+                error = "neighbour/cell capacity still overflowing after %d re-allocations" % regrows
+                break
+            grid = grid.grown(True, True)
+            regrows += 1
+            notes.append(f"capacity exceeded near t = {float(state.t):.4f} s: re-allocated to "
+                         f"cell_capacity={grid.cell_capacity}, max_neighbours={grid.max_neighbours}; frame re-run")
+            frame = compiled(grid)
+            continue
+        if info.radius_too_large.any():
+            error = "the kernel support exceeds the grid cell (h_ratio above the grid's h_ratio_max)"
+            break
+        if info.nonfinite.any():
+            k = int(np.argmax(info.nonfinite))
+            error = f"non-finite position or pressure at step {done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s"
+            break
+        if info.outside.any():
+            k = int(np.argmax(info.outside))
+            error = f"a particle left the neighbour grid at t = {float(state.t) + (k + 1) * dt:.5f} s"
+            break
+        state = new_state
+        done += 1
+        series.append(diag.tolist())
+        infos.append(info)
+        if done in snap_frames:
+            snapshots.append(snap(state))
+        if progress and (done % report_every == 0 or done == n_frames):
+            it = info.cg_iterations
+            _progress(f"[jaxsph] t = {float(state.t):.3f}/{n_frames * n_sub * dt:.3f} s  step {done * n_sub}/"
+                      f"{n_frames * n_sub}  CG {int(np.median(it))} it (max {int(it.max())})  "
+                      f"{runtime:.1f} s")
+    unconverged = int(sum(int((~i.cg_converged).sum()) for i in infos))
+    if unconverged:
+        notes.append(f"CG did not reach tol in {unconverged} steps (see steps.csv: cg_residual)")
+    fields = [f.name for f in dataclasses.fields(type(infos[0]))] if infos else []
+    steps = {f: np.concatenate([getattr(i, f) for i in infos]) for f in fields} if infos else {
+        "cg_iterations": np.zeros(0, int), "cg_residual": np.zeros(0), "cg_converged": np.zeros(0, bool),
+        "cfl": np.zeros(0), "density_error": np.zeros(0), "density_error_mean": np.zeros(0)}
+    arr = np.array(series)
+    t = np.arange(len(arr)) * n_sub * dt
+    result = Result(scene, {"h_ratio": float(params.h_ratio), "nu": float(params.nu)}, dt, n_sub, t,
+                    arr[:, 0], arr[:, 1], arr[:, 2], steps, snapshots, compile_s, runtime, grid, notes,
+                    state, completed=error is None)
+    if error:
+        result.notes.append("stopped: " + error)
+        raise SimulationError(error, result)
+    return result

@@ -1,0 +1,180 @@
+"""The ISPH time step (two-step projection, Shao & Lo 2003), as a pure function ``state -> state``.
+
+One step, eqs. (11)-(16) of the paper:
+
+1. predictor: ``u* = u_t + (nu lap u_t + g) dt`` (viscous term only for a viscous scene), ``r* = r_t + u* dt``;
+2. neighbours and summation density ``rho*`` at ``r*`` (eq. 10); free surface ``rho* < beta rho0`` (eq. 17);
+3. PPE ``div(grad p / rho*) = (rho0 - rho*) / (rho0 dt^2)`` (eq. 14) solved matrix-free by CG;
+4. corrector ``u_{t+1} = u* - (grad p / rho*) dt`` (eqs. 13, 15, gradient by eq. 7);
+5. positions ``r_{t+1} = r_t + (u_{t+1} + u_t) dt / 2`` (eq. 16).
+
+Walls and dummies keep their velocity; a moving wall (a gate) is advanced by it. What a scene does not
+need is not traced: no viscosity means no viscous term (and no neighbour search at ``r_t``), no gate
+means no moving-wall update.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from .kernels import Kernel
+from .neighbours import Grid, build_neighbours
+from .operators import density, make_pairs, pressure_gradient, viscous_acceleration
+from .particles import FLUID, Particles
+from .pressure import assemble_ppe, solve_ppe
+
+__all__ = ["Physics", "Params", "State", "StepInfo", "make_step", "time_step"]
+
+
+class Physics(eqx.Module):
+    """Static model choices (a change recompiles).
+
+    Attributes:
+        kernel: the smoothing kernel.
+        dr: initial particle spacing [m].
+        rho0: rest density [kg/m^3];  g: gravity [m/s^2] (acting along -y).
+        beta: free-surface threshold of eq. (17).
+        viscous: include the laminar viscous term (eq. 8).
+        moving_walls: the scene has walls with prescribed motion.
+        tol, maxiter: CG relative tolerance and iteration limit;  solver: ``"pcg"`` or ``"jax"``.
+    """
+
+    kernel: Kernel
+    dr: float = eqx.field(static=True)
+    rho0: float = eqx.field(static=True, default=1000.0)
+    g: float = eqx.field(static=True, default=9.81)
+    beta: float = eqx.field(static=True, default=0.98)
+    viscous: bool = eqx.field(static=True, default=True)
+    moving_walls: bool = eqx.field(static=True, default=False)
+    tol: float = eqx.field(static=True, default=1e-6)
+    maxiter: int = eqx.field(static=True, default=2000)
+    solver: str = eqx.field(static=True, default="pcg")
+
+
+class Params(eqx.Module):
+    """Continuous, traced (differentiable) model parameters.
+
+    Attributes:
+        h_ratio: smoothing length over spacing, ``h = h_ratio * dr`` (paper: 1.2).
+        nu: kinematic viscosity [m^2/s] (water: 1e-6); unused by an inviscid scene.
+    """
+
+    h_ratio: Float[Array, ""]
+    nu: Float[Array, ""]
+
+    def __init__(self, h_ratio=1.2, nu=1e-6):
+        self.h_ratio = jnp.asarray(h_ratio, dtype=jnp.result_type(float))
+        self.nu = jnp.asarray(nu, dtype=jnp.result_type(float))
+
+
+class State(eqx.Module):
+    """Simulation state: the particles and the time ``t`` [s]."""
+
+    particles: Particles
+    t: Float[Array, ""]
+
+
+class StepInfo(eqx.Module):
+    """What one step reports (all scalars).
+
+    ``cg_iterations``, ``cg_residual`` (relative), ``cg_converged``; ``cfl = max |u| dt / h`` over fluid;
+    ``density_error = max (rho* - rho0) / rho0`` over fluid particles off the free surface (the
+    largest compression that the PPE removes) and ``density_error_mean``, the mean of
+    ``|rho* - rho0| / rho0`` over them; ``n_free_surface``; ``overflow`` (a neighbour or cell capacity
+    was exceeded: the step must be re-run with larger buffers); ``outside`` (a particle left the grid);
+    ``radius_too_large`` (search radius above the cell size); ``nonfinite`` (NaN/Inf in the new state).
+    """
+
+    cg_iterations: Int[Array, ""]
+    cg_residual: Float[Array, ""]
+    cg_converged: Bool[Array, ""]
+    cfl: Float[Array, ""]
+    density_error: Float[Array, ""]
+    density_error_mean: Float[Array, ""]
+    n_free_surface: Int[Array, ""]
+    overflow: Bool[Array, ""]
+    outside: Bool[Array, ""]
+    radius_too_large: Bool[Array, ""]
+    nonfinite: Bool[Array, ""]
+
+
+def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 0.2) -> float:
+    """The time-step rule: ``dt = min(cfl h / U, 0.125 h^2 / nu)``.
+
+    ``U`` is the largest velocity expected in the scene (for a dam break ``2 sqrt(g H)``, the Ritter
+    front speed, or the gate speed if larger); the second bound is the explicit viscous limit.
+    """
+    dt = cfl * h / velocity
+    if viscous and nu > 0:
+        dt = min(dt, 0.125 * h * h / nu)
+    return dt
+
+
+def make_step(physics: Physics, grid: Grid, dt: float):
+    """The pure step function ``step(state, params) -> (state, info)`` for a fixed ``dt`` [s]."""
+    kernel = physics.kernel
+    gvec = jnp.array([0.0, -physics.g])
+
+    def step(state: State, params: Params):
+        P = state.particles
+        h = params.h_ratio * physics.dr
+        radius = kernel.support * h
+        fluid = (P.kind == FLUID)[:, None]
+        mask = P.mask
+
+        accel = gvec
+        if physics.viscous:
+            nb_t = build_neighbours(P.pos, mask, radius, grid)
+            pairs_t = make_pairs(P.pos, nb_t, kernel, h)
+            rho_t = density(pairs_t, P.mass)
+            accel = accel + viscous_acceleration(pairs_t, P.vel, rho_t, P.mass, params.nu)
+        u_star = jnp.where(fluid, P.vel + accel * dt, P.vel)
+        if physics.moving_walls:
+            r_star = jnp.where(fluid | P.moving[:, None], P.pos + u_star * dt, P.pos)
+        else:
+            r_star = jnp.where(fluid, P.pos + u_star * dt, P.pos)
+
+        nb = build_neighbours(r_star, mask, radius, grid)
+        pairs = make_pairs(r_star, nb, kernel, h)
+        rho_star = density(pairs, P.mass)
+        system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
+                                       physics.beta, dt)
+        p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
+        u_new = jnp.where(fluid, u_star - pressure_gradient(pairs, p, rho_star, P.mass) * dt, P.vel)
+        pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)
+
+        new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p), P, (pos_new, u_new, rho_star, p))
+        fl = P.kind == FLUID
+        speed = jnp.where(fl, jnp.linalg.norm(u_new, axis=1), 0.0)
+        derr = jnp.where(system.active & fl, (rho_star - physics.rho0) / physics.rho0, 0.0)
+        overflow = nb.overflow
+        outside = nb.outside
+        if physics.viscous:
+            overflow = overflow | nb_t.overflow
+            outside = outside | nb_t.outside
+        info = StepInfo(
+            cg_iterations=solve.iterations,
+            cg_residual=solve.residual,
+            cg_converged=solve.converged,
+            cfl=jnp.max(speed) * dt / h,
+            density_error=jnp.max(derr),
+            density_error_mean=jnp.sum(jnp.abs(derr)) / jnp.maximum(jnp.sum(system.active & fl), 1),
+            n_free_surface=jnp.sum(free & fl).astype(jnp.int32),
+            overflow=overflow,
+            outside=outside,
+            radius_too_large=nb.radius_too_large,
+            nonfinite=~(jnp.all(jnp.isfinite(pos_new)) & jnp.all(jnp.isfinite(p))),
+        )
+        return State(new, state.t + dt), info
+
+    return step
+
+
+def n_substeps(dt_out: float, dt_max: float) -> tuple[int, float]:
+    """Steps per output interval and the step that fits it exactly: ``(n, dt_out / n)``, ``dt <= dt_max``."""
+    n = max(1, math.ceil(dt_out / dt_max - 1e-9))
+    return n, dt_out / n
