@@ -1,1 +1,23 @@
-"""jaxsph: differentiable incompressible SPH (ISPH) in JAX."""
+"""jaxsph: differentiable incompressible SPH (ISPH) in JAX.
+
+The public API; the code lives in one module per concept (kernels, neighbours, operators, pressure,
+step, scenes, simulate, diagnostics, plotting, cli).
+"""
+
+from .diagnostics import DATASETS as DATASETS, compare as compare, errors as errors
+from .diagnostics import front as front, height_at as height_at, load_csv as load_csv
+from .kernels import KERNELS as KERNELS, Kernel as Kernel, get_kernel as get_kernel
+from .neighbours import Grid as Grid, Neighbours as Neighbours, build_neighbours as build_neighbours
+from .neighbours import make_grid as make_grid
+from .operators import density as density, make_pairs as make_pairs
+from .operators import pressure_gradient as pressure_gradient, viscous_acceleration as viscous_acceleration
+from .particles import DUMMY as DUMMY, FLUID as FLUID, PAD as PAD, WALL as WALL, Particles as Particles
+from .pressure import PoissonSystem as PoissonSystem, assemble_ppe as assemble_ppe, solve_ppe as solve_ppe
+from .scenes import SCENES as SCENES, Scene as Scene, cruchaga as cruchaga, dam_break as dam_break
+from .scenes import get_scene as get_scene, hydrostatic as hydrostatic, koshizuka_oka as koshizuka_oka
+from .simulate import Result as Result, SimulationError as SimulationError, rollout as rollout
+from .simulate import simulate as simulate
+from .step import Params as Params, Physics as Physics, State as State, StepInfo as StepInfo
+from .step import make_step as make_step, time_step as time_step
+
+__version__ = "0.1.0"

@@ -69,14 +69,16 @@ class PoissonSystem(eqx.Module):
         return jnp.where(self.active, self.fold(self.laplacian(self.expand(u))), u)
 
 
-def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, dt):
+def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source):
     """The PPE at the predicted positions.
 
     Args:
         pairs: pair geometry at ``r*``; rho: ``(n,)`` ``rho*``; mass, kind, wall_of: ``(n,)``.
+        source: ``(n,)`` the right-hand side ``s_i`` of ``div(grad p / rho)_i = s_i``; eq. (14):
+            ``s_i = (rho0 - rho*_i) / (rho0 dt^2)``.
     Returns:
-        ``(system, b, free_surface)``: the operator, the right-hand side ``(n,)``
-        ``m_i (rho*_i - rho0) / (rho0 dt^2)`` on unknowns (0 elsewhere), and the ``(n,)`` free-surface flag.
+        ``(system, b, free_surface)``: the operator, the right-hand side ``b_i = -m_i s_i`` on unknowns
+        (0 elsewhere), and the ``(n,)`` free-surface flag.
     """
     n = rho.shape[0]
     solid = (kind == FLUID) | (kind == WALL)
@@ -88,7 +90,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     row = jnp.sum(a, axis=1) - jnp.sum(jnp.where(same, a, 0.0), axis=1)
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]
     diag = jnp.where(active, diag, 1.0)
-    b = jnp.where(active, mass * (rho - rho0) / (rho0 * dt**2), 0.0)
+    b = jnp.where(active, -mass * source, 0.0)
     return PoissonSystem(pairs.idx, a, owner, active, diag), b, free_surface
 
 

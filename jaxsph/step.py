@@ -23,7 +23,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import Grid, build_neighbours
-from .operators import density, make_pairs, pressure_gradient, viscous_acceleration
+from .operators import density, gather, make_pairs, pressure_gradient, viscous_acceleration
 from .particles import FLUID, Particles
 from .pressure import assemble_ppe, solve_ppe
 
@@ -41,6 +41,9 @@ class Physics(eqx.Module):
         viscous: include the laminar viscous term (eq. 8).
         moving_walls: the scene has walls with prescribed motion.
         tol, maxiter: CG relative tolerance and iteration limit;  solver: ``"pcg"`` or ``"jax"``.
+        source: PPE right-hand side. ``"paper"``: eq. (14), ``(rho0 - rho*) / (rho0 dt^2)``.
+            ``"mixed"``: ``div u* / dt + relaxation * (rho0 - rho*) / (rho0 dt^2)`` (a velocity-divergence
+            source with a relaxed density-invariant correction, Asai et al. 2012), see ``ppe_source``.
     """
 
     kernel: Kernel
@@ -53,6 +56,8 @@ class Physics(eqx.Module):
     tol: float = eqx.field(static=True, default=1e-6)
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
+    source: str = eqx.field(static=True, default="paper")
+    relaxation: float = eqx.field(static=True, default=0.05)
 
 
 class Params(eqx.Module):
@@ -114,6 +119,20 @@ def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 
     return dt
 
 
+def ppe_source(physics: Physics, pairs, rho_star, u_star, mass, dt):
+    """Right-hand side ``s`` of ``div(grad p / rho*) = s`` (n,).
+
+    ``paper`` (eq. 14): ``s = (rho0 - rho*) / (rho0 dt^2)``. ``mixed``: ``s = div u* / dt + relaxation
+    (rho0 - rho*) / (rho0 dt^2)`` with ``div u*_i = (1/rho*_i) sum_j m_j (u*_j - u*_i) . grad_i W_ij``.
+    """
+    dens = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)
+    if physics.source == "paper":
+        return dens
+    uij = gather(u_star, pairs.idx) - u_star[:, None, :]
+    div = jnp.sum(gather(mass, pairs.idx) * jnp.sum(uij * pairs.grad, axis=-1), axis=1) / rho_star
+    return div / dt + physics.relaxation * dens
+
+
 def make_step(physics: Physics, grid: Grid, dt: float):
     """The pure step function ``step(state, params) -> (state, info)`` for a fixed ``dt`` [s]."""
     kernel = physics.kernel
@@ -141,8 +160,9 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         nb = build_neighbours(r_star, mask, radius, grid)
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
+        source = ppe_source(physics, pairs, rho_star, u_star, P.mass, dt)
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
-                                       physics.beta, dt)
+                                       physics.beta, source)
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         u_new = jnp.where(fluid, u_star - pressure_gradient(pairs, p, rho_star, P.mass) * dt, P.vel)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)

@@ -1,0 +1,144 @@
+"""Command line: ``jaxsph run SCENE [options]`` (see ``jaxsph run --help``)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+
+SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxsph", description="Differentiable incompressible SPH in JAX.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser(
+        "run",
+        help="run a scene and compare it with the laboratory data",
+        description="Run a scene, print a table (particles, steps, compile and run time, errors against "
+                    "each data file) and write summary.json, series.csv, steps.csv and PNG figures to --out.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    r.add_argument("scene", help=f"scene name: {', '.join(SCENE_NAMES)}")
+    r.add_argument("--dr", type=float, default=0.008, help="particle spacing [m]")
+    r.add_argument("--kernel", default="cubic", help="kernel: cubic, beta, quintic, wendland")
+    r.add_argument("--h-ratio", type=float, default=1.2, help="smoothing length over spacing, h/dr")
+    r.add_argument("--t-end", type=float, default=None, help="end time [s] (default: the scene's)")
+    r.add_argument("--column", type=float, nargs=2, metavar=("W", "H"), default=None,
+                   help="water column width and height [m] (dam-break, hydrostatic)")
+    r.add_argument("--tank", type=float, nargs=2, metavar=("L", "H"), default=None,
+                   help="tank length and wall height [m] (dam-break)")
+    r.add_argument("--gate-speed", type=float, default=None,
+                   help="gate lifting speed [m/s] (default: none for dam-break, 0.86 for cruchaga)")
+    r.add_argument("--nu", type=float, default=None, help="kinematic viscosity [m^2/s] (0: inviscid)")
+    r.add_argument("--cfl", type=float, default=0.2, help="Courant number of the time-step rule")
+    r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
+    r.add_argument("--out", default=None, help="output directory (default: runs/SCENE)")
+    r.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def _scene(args):
+    from .scenes import get_scene
+
+    if args.scene not in SCENE_NAMES:
+        raise ValueError(f"scene: unknown scene {args.scene!r}; allowed: {', '.join(SCENE_NAMES)}")
+    kw = dict(dr=args.dr, kernel=args.kernel, h_ratio=args.h_ratio, nu=args.nu, t_end=args.t_end,
+              gate_speed=args.gate_speed)
+    if args.scene == "dam-break":
+        kw.update(column=args.column, tank=args.tank)
+    elif args.scene == "hydrostatic":
+        if args.column:
+            kw.update(width=args.column[0], depth=args.column[1])
+        if args.tank:
+            raise ValueError("tank: the hydrostatic tank is sized by --column W H")
+    elif args.column or args.tank:
+        raise ValueError(f"column/tank: the preset {args.scene!r} has the laboratory geometry; use dam-break")
+    if args.cfl <= 0 or args.cfl > 0.5:
+        raise ValueError(f"cfl: {args.cfl} outside the allowed range (0, 0.5]")
+    return get_scene(args.scene, **kw)
+
+
+def _table(rows):
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
+
+
+def run(args) -> int:
+    scene = _scene(args)  # validates every input before any compilation
+    import jax
+
+    if not args.float32:
+        jax.config.update("jax_enable_x64", True)
+    from .plotting import plot_series, plot_snapshots
+    from .simulate import SimulationError, simulate
+
+    out = args.out or os.path.join("runs", scene.name)
+    os.makedirs(out, exist_ok=True)
+    failed = None
+    try:
+        result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet)
+    except SimulationError as exc:
+        result, failed = exc.result, str(exc)
+    summary = result.summary()
+    summary["precision"] = "float32" if args.float32 else "float64"
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    with open(os.path.join(out, "series.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "front_m", "height_left_m", "height_gauge_m"])
+        w.writerows(zip(result.t, result.front, result.height_left, result.height_gauge))
+    with open(os.path.join(out, "steps.csv"), "w", newline="") as f:
+        keys = list(result.steps)
+        w = csv.writer(f)
+        w.writerow(["step"] + keys)
+        for k, row in enumerate(zip(*(result.steps[q] for q in keys))):
+            w.writerow([k + 1] + [int(v) if v.dtype.kind in "bi" else float(v) for v in row])
+    plot_series(result, "front", os.path.join(out, "front.png"))
+    plot_series(result, "height_left", os.path.join(out, "height.png"))
+    plot_snapshots(result, os.path.join(out, "snapshots.png"))
+
+    c, cg = summary["particles"], summary["cg"]
+    rows = [
+        ("scene", f"{scene.name}  dr={scene.dr:g} m  kernel={scene.kernel}  h/dr={scene.h_ratio:g}"),
+        ("particles", f"{c['total']} (fluid {c['fluid']}, wall {c['wall']}, dummy {c['dummy']})"
+                      + (f"; paper {c['paper_total']}" if c["paper_total"] else "")),
+        ("steps", f"{summary['steps']}  dt={summary['dt']:.3e} s  max CFL {summary['cfl_max']:.3f}"),
+        ("compile time", f"{summary['compile_s']:.2f} s"),
+        ("run time", f"{summary['runtime_s']:.2f} s"),
+        ("CG iterations", f"median {cg['median']:.0f}, max {cg['max']}, max residual {cg['max_residual']:.1e}, "
+                          f"unconverged steps {cg['unconverged_steps']}"),
+        ("density error", f"max compression {summary['density_error_max'] * 100:.2f} %, "
+                          f"mean |err| {summary['density_error_mean'] * 100:.3f} %"),
+        (f"height at x={scene.gauge_x}", f"{summary['height_gauge'][-1]:.4f} m at t_end (no public data)")
+        if scene.gauge_x is not None else ("height gauge", "-"),
+    ]
+    for e in summary["errors"]:
+        tag = "" if e["experimental"] else " [numerical MPS]"
+        rows.append((f"{e['quantity']} vs {e['file']}{tag}",
+                     f"MRE {e['mre']:.2f} %  NRMSE {e['nrmse']:.2f} %  ({e['n_points']} pts)"))
+    for note in result.notes:
+        rows.append(("note", note))
+    print(_table(rows))
+    print(f"  wrote {out}/summary.json, series.csv, steps.csv, front.png, height.png, snapshots.png")
+    if failed:
+        print(f"error: {failed} (results up to that point were written)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return run(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""Figures of a run: front and height against the data, and particle snapshots coloured by pressure."""
+
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .diagnostics import datasets_for  # noqa: E402
+from .particles import FLUID, PAD  # noqa: E402
+
+__all__ = ["plot_series", "plot_snapshots"]
+
+
+def plot_series(result, quantity: str, path) -> None:
+    """The simulated ``front`` or ``height_left`` against every data file for it, in each file's units
+    (one panel per normalisation)."""
+    s = result.scene
+    W, H = s.column
+    series = result.front if quantity == "front" else result.height_left
+    sets = [d for d in datasets_for(s.name) if d.quantity == quantity]
+    n = max(1, len(sets))
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+    if not sets:
+        ax = axes[0, 0]
+        ax.plot(result.t, series, "-", label="jaxsph")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"{quantity} [m]")
+        ax.legend()
+    for ax, d in zip(axes[0], sets):
+        T, V = d.load()
+        scale = d.to_time(1.0, W, H)  # t per unit of the file's time
+        ax.plot(result.t / scale, d.normalise(series, W, H), "-", label=f"jaxsph dr={s.dr:g}")
+        ax.plot(T, V, "o" if d.experimental else "x", label=("data: " if d.experimental else "MPS: ") + d.key)
+        ax.set_xlabel("T (file units)")
+        ax.set_ylabel(d.unit)
+        ax.legend(fontsize=7)
+        ax.set_title(d.filename, fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_snapshots(result, path) -> None:
+    """Particles at the stored snapshot times (like the paper's Fig. 5), fluid coloured by pressure."""
+    snaps = result.snapshots
+    if not snaps:
+        return
+    n = len(snaps)
+    cols = min(n, 2)
+    rows = math.ceil(n / cols)
+    s = result.scene
+    fig, axes = plt.subplots(rows, cols, figsize=(5.0 * cols, 2.9 * rows), squeeze=False)
+    pmax = max(float(np.max(sn["p"][sn["kind"] == FLUID], initial=1.0)) for sn in snaps)
+    for ax, sn in zip(axes.ravel(), snaps):
+        k = sn["kind"]
+        solid = (k != FLUID) & (k != PAD)
+        ax.scatter(sn["pos"][solid, 0], sn["pos"][solid, 1], s=1, c="0.6", lw=0)
+        f = k == FLUID
+        sc = ax.scatter(sn["pos"][f, 0], sn["pos"][f, 1], s=2, c=sn["p"][f], cmap="viridis", vmin=0,
+                        vmax=pmax, lw=0)
+        ax.set_aspect("equal")
+        ax.set_xlim(-0.03, s.length + 0.03)
+        ax.set_ylim(-0.03, max(s.tank[1], s.column[1]) * 1.1)
+        ax.set_title(f"t = {sn['t']:.3f} s", fontsize=9)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.colorbar(sc, ax=axes.ravel().tolist(), label="p [Pa]", shrink=0.8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

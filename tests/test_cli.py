@@ -1,0 +1,50 @@
+"""The command line: a tiny run writes a valid summary.json; bad input is a clear error, not a traceback."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from jaxsph.cli import main
+
+
+def test_tiny_run_writes_summary(tmp_path, capsys):
+    rc = main(["run", "dam-break", "--column", "0.05", "0.1", "--tank", "0.15", "0.12", "--dr", "0.01",
+               "--t-end", "0.03", "--out", str(tmp_path), "--quiet"])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for key in ["runtime_s", "compile_s", "t", "front", "height_left", "height_gauge", "errors", "particles",
+                "cg", "steps", "dr", "kernel", "h_ratio"]:
+        assert key in s
+    assert len(s["t"]) == len(s["front"]) == len(s["height_left"]) == len(s["height_gauge"]) > 2
+    assert abs(s["front"][0] - 0.05) < 1e-12 and s["t"][0] == 0.0
+    assert s["front"][-1] >= s["front"][0]
+    assert s["runtime_s"] > 0 and s["compile_s"] > 0 and s["steps"] > 0
+    for f in ["series.csv", "steps.csv", "front.png", "height.png", "snapshots.png"]:
+        assert (tmp_path / f).stat().st_size > 0
+    out = capsys.readouterr().out
+    assert "run time" in out and "CG iterations" in out
+
+
+@pytest.mark.parametrize("argv, word", [
+    (["run", "koshizuka-oka", "--dr", "-0.004"], "dr"),
+    (["run", "koshizuka-oka", "--dr", "0.2"], "dr"),
+    (["run", "koshizuka-oka", "--kernel", "nosuchkernel"], "kernel"),
+    (["run", "dam-break", "--column", "1.0", "1.0", "--tank", "0.5", "0.5"], "column"),
+    (["run", "nosuchscene"], "scene"),
+    (["run", "koshizuka-oka", "--h-ratio", "5"], "h_ratio"),
+    (["run", "koshizuka-oka", "--t-end", "0"], "t_end"),
+    (["run", "cruchaga", "--gate-speed", "-1"], "gate_speed"),
+])
+def test_bad_input_is_a_named_error(argv, word, capsys, tmp_path):
+    assert main(argv + ["--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert word in err and "Traceback" not in err
+
+
+def test_help_lists_the_flags():
+    out = subprocess.run([sys.executable, "-m", "jaxsph.cli", "run", "--help"], capture_output=True,
+                         text=True, check=True).stdout
+    for flag in ["--dr", "--kernel", "--h-ratio", "--t-end", "--column", "--tank", "--gate-speed", "--out"]:
+        assert flag in out

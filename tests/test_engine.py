@@ -1,0 +1,116 @@
+"""The step and the rollout: physics on whole runs, and the guarantees of the driver."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import FLUID, Params, State, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
+from jaxsph.diagnostics import DATASETS, compare
+from jaxsph.simulate import physics_for
+
+RHO, G = 1000.0, 9.81
+
+
+def _fluid_outside(scene, pos, kind, tolerance=0.0):
+    """Fluid particles whose centre lies beyond a wall face (by more than ``tolerance``)."""
+    f = kind == FLUID
+    x, y = pos[f, 0], pos[f, 1]
+    return int(np.sum((x < -tolerance) | (x > scene.length + tolerance) | (y < -tolerance)))
+
+
+@pytest.mark.xfail(strict=True, reason="known: the free surface beside the side walls is not at rest; "
+                   "after 1 s particles have moved several dr (issue 2 closing note)")
+def test_hydrostatic_tank_at_rest():
+    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01)
+    r = simulate(scene, t_end=1.0, dt_out=0.05, progress=False)
+    P = r.state.particles
+    pos, p, kind = np.asarray(P.pos), np.asarray(P.p), np.asarray(P.kind)
+    pos0 = np.asarray(scene.particles().pos)
+    f = kind == FLUID
+    assert np.all(np.isfinite(pos)) and np.all(np.isfinite(p))
+    exact = RHO * G * (scene.column[1] - pos0[:, 1])
+    rms = np.sqrt(np.mean((p[f] - exact[f]) ** 2)) / (RHO * G * scene.column[1])
+    assert rms < 0.02
+    assert np.max(np.linalg.norm(pos - pos0, axis=1)[f]) < 0.5 * scene.dr
+
+
+def test_short_dam_break_conserves_mass_and_stays_in_tank():
+    scene = dam_break(column=(0.1, 0.2), tank=(0.3, 0.25), dr=0.01)
+    P0 = scene.particles()
+    r = simulate(scene, t_end=0.15, progress=False)
+    P = r.state.particles
+    np.testing.assert_array_equal(np.asarray(P.mass), np.asarray(P0.mass))  # mass is carried exactly
+    np.testing.assert_array_equal(np.asarray(P.kind), np.asarray(P0.kind))  # nobody changes kind
+    assert _fluid_outside(scene, np.asarray(P.pos), np.asarray(P.kind)) == 0
+    assert np.all(np.isfinite(np.asarray(P.pos)))
+    assert r.cg_stats()["unconverged_steps"] == 0
+    assert r.front[-1] > r.front[0] * 1.5  # it did collapse
+
+
+def test_case1_front_against_koshizuka_oka():
+    """Case 1, dr = 0.008, t = 0.3 s: front MRE against the PySPH digitization <= the paper's 20.41 %.
+    Measured when written: 8.6 %."""
+    scene = koshizuka_oka(dr=0.008)
+    r = simulate(scene, t_end=0.3, progress=False)
+    e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
+    assert e["n_points"] == 9
+    assert e["mre"] <= 20.41
+    assert e["mre"] <= 12.0  # our own bound, a margin over the measured value
+    # through the impact on the right wall (t ~ 0.27 s) no fluid particle crosses a wall row
+    P = r.state.particles
+    assert _fluid_outside(scene, np.asarray(P.pos), np.asarray(P.kind), tolerance=0.5 * scene.dr) == 0
+
+
+def test_capacity_overflow_regrows_and_does_not_change_results():
+    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=0.0)
+    ref = simulate(scene, t_end=0.05, progress=False)
+    tight = scene.grid().__class__(scene.grid().origin, scene.grid().cell, scene.grid().shape, 3, 6)
+    r = simulate(scene, t_end=0.05, progress=False, grid=tight)
+    assert any("re-allocated" in n for n in r.notes)
+    assert r.grid.cell_capacity > 3 and r.grid.max_neighbours > 6
+    np.testing.assert_allclose(r.front, ref.front, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(r.state.particles.p), np.asarray(ref.state.particles.p),
+                               rtol=1e-9, atol=1e-9 * float(np.abs(np.asarray(ref.state.particles.p)).max()))
+
+
+def test_padding_does_not_change_results():
+    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=0.0)
+    n = scene.counts()["total"]
+    a = simulate(scene, t_end=0.03, progress=False)
+    b = simulate(scene, t_end=0.03, progress=False, capacity=n + 50)
+    np.testing.assert_allclose(np.asarray(b.state.particles.pos)[:n], np.asarray(a.state.particles.pos),
+                               rtol=1e-12, atol=1e-15)
+
+
+def _primitives(scene):
+    physics = physics_for(scene)
+    step = make_step(physics, scene.grid(), 1e-4)
+    state = State(scene.particles(), jnp.zeros(()))
+    jaxpr = jax.make_jaxpr(step)(state, Params(scene.h_ratio, scene.nu))
+    names = []
+
+    def walk(j):
+        for e in j.eqns:
+            names.append(e.primitive.name)
+            for v in e.params.values():
+                for sub in v if isinstance(v, (list, tuple)) else [v]:
+                    if hasattr(sub, "jaxpr"):
+                        walk(sub.jaxpr if hasattr(sub.jaxpr, "eqns") else sub.jaxpr.jaxpr)
+                    elif hasattr(sub, "eqns"):
+                        walk(sub)
+
+    walk(jaxpr.jaxpr)
+    return names
+
+
+def test_scene_computes_only_what_it_needs():
+    base = dict(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01)
+    viscous = _primitives(dam_break(**base, nu=1e-6))
+    inviscid = _primitives(dam_break(**base, nu=0.0))
+    gate = _primitives(dam_break(**base, nu=0.0, gate_speed=0.5))
+    # an inviscid step has one neighbour search (one argsort) instead of two and fewer operations
+    assert viscous.count("sort") == 2 * inviscid.count("sort") > 0
+    assert len(inviscid) < len(viscous)
+    # without a gate, no moving-wall update: the gate step reads the `moving` mask, the other does not
+    assert len(gate) > len(inviscid)

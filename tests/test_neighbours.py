@@ -1,0 +1,58 @@
+"""Cell-list neighbour search equals brute force; overflow is flagged, never silent."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import build_neighbours, make_grid
+from jaxsph.neighbours import brute_force_neighbours
+
+
+def _sets(nb):
+    idx = np.asarray(nb.idx)
+    n = idx.shape[0]
+    return [set(row[row < n].tolist()) for row in idx]
+
+
+def _case(kind, seed=0):
+    rng = np.random.default_rng(seed)
+    if kind == "random":
+        pos = rng.uniform(0.0, 1.0, (400, 2))
+    else:
+        g = (np.arange(20) + 0.5) * 0.05
+        pos = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    n_live = len(pos)
+    pos = np.concatenate([pos, np.zeros((37, 2))])  # padding rows sit inside the box on purpose
+    mask = np.arange(len(pos)) < n_live
+    return jnp.asarray(pos), jnp.asarray(mask)
+
+
+@pytest.mark.parametrize("kind", ["random", "lattice"])
+def test_equals_brute_force(kind):
+    pos, mask = _case(kind)
+    radius = 0.12
+    grid = make_grid((-0.05, -0.05), (1.05, 1.05), radius, 0.05, cell_capacity=40, max_neighbours=60)
+    nb = build_neighbours(pos, mask, radius, grid)
+    assert not bool(nb.overflow) and not bool(nb.outside)
+    ref = brute_force_neighbours(pos, mask, radius)
+    assert _sets(nb) == ref
+    assert np.all(np.asarray(nb.count)[~np.asarray(mask)] == 0)  # padding has no neighbours
+    assert all(len(s) == c for s, c in zip(ref, np.asarray(nb.count)))
+
+
+def test_overflow_detected():
+    pos, mask = _case("random", 1)
+    grid = make_grid((-0.05, -0.05), (1.05, 1.05), 0.12, 0.05, cell_capacity=3, max_neighbours=60)
+    assert bool(build_neighbours(pos, mask, 0.12, grid).cell_overflow)
+    grid = make_grid((-0.05, -0.05), (1.05, 1.05), 0.12, 0.05, cell_capacity=40, max_neighbours=4)
+    nb = build_neighbours(pos, mask, 0.12, grid)
+    assert bool(nb.neighbour_overflow) and not bool(nb.cell_overflow)
+    grown = grid.grown(True, True)
+    assert grown.max_neighbours > grid.max_neighbours and grown.cell_capacity > grid.cell_capacity
+
+
+def test_outside_and_radius_flags():
+    pos, mask = _case("lattice")
+    grid = make_grid((0.2, 0.2), (1.05, 1.05), 0.12, 0.05, cell_capacity=40, max_neighbours=60)
+    assert bool(build_neighbours(pos, mask, 0.12, grid).outside)
+    assert bool(build_neighbours(pos, mask, 0.2, grid).radius_too_large)

@@ -1,0 +1,90 @@
+"""The PPE operator: symmetric positive-definite on a scene with walls, dummies and a free surface;
+the Shao-Lo Laplacian reproduces an analytic Laplacian; CG solves it, both solvers agree."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import Kernel, assemble_ppe, build_neighbours, dam_break, density, make_pairs, solve_ppe
+from jaxsph.operators import laplacian_weights
+from jaxsph.particles import DUMMY, FLUID
+
+
+def _system(gate=False):
+    scene = dam_break(column=(0.06, 0.08), tank=(0.14, 0.1), dr=0.01,
+                      gate_speed=0.5 if gate else None)
+    P = scene.particles()
+    k, h = Kernel("cubic"), scene.h_ratio * scene.dr
+    # a predicted state: fluid squeezed slightly towards the bottom (as gravity does), with noise
+    rng = np.random.default_rng(0)
+    fluid = np.asarray(P.kind) == FLUID
+    pos = np.asarray(P.pos).copy()
+    pos[fluid] += rng.normal(0, 0.03 * scene.dr, (fluid.sum(), 2))
+    pos[fluid, 1] *= 0.995
+    pos = jnp.asarray(pos)
+    nb = build_neighbours(pos, P.mask, k.support * h, scene.grid())
+    pairs = make_pairs(pos, nb, k, h)
+    rho = density(pairs, P.mass)
+    dt = 1e-3
+    src = (1000.0 - rho) / (1000.0 * dt**2)
+    system, b, free = assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, 1000.0, 0.98, src)
+    return scene, P, system, b, free
+
+
+@pytest.mark.parametrize("gate", [False, True])
+def test_operator_symmetric_positive_definite(gate):
+    scene, P, system, b, free = _system(gate)
+    n = P.capacity
+    A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T  # column j = A e_j
+    active = np.asarray(system.active)
+    assert active.sum() > 20 and np.asarray(free).sum() > 5  # there are unknowns and a free surface
+    scale = np.abs(A).max()
+    assert np.abs(A - A.T).max() <= 1e-13 * scale
+    Auu = A[np.ix_(active, active)]
+    eig = np.linalg.eigvalsh(0.5 * (Auu + Auu.T))
+    assert eig.min() > 1e-8 * eig.max() > 0
+    # free-surface and dummy rows/columns are eliminated from the unknowns' block
+    assert np.all(A[np.ix_(active, ~active)] == 0)
+    kinds = np.asarray(P.kind)
+    assert not active[kinds == DUMMY].any()
+    np.testing.assert_allclose(np.diag(A)[active], np.asarray(system.diag)[active], rtol=1e-12)
+
+
+def test_cg_solves_and_solvers_agree():
+    scene, P, system, b, free = _system()
+    p_pcg, info = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000, method="pcg")
+    p_jax, info_j = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000, method="jax")
+    assert bool(info.converged) and 0 < int(info.iterations) < 2000 and float(info.residual) <= 1e-10
+    assert int(info_j.iterations) == -1
+    np.testing.assert_allclose(p_pcg, p_jax, rtol=1e-7, atol=1e-7 * float(jnp.max(jnp.abs(p_pcg))))
+    # dummies carry their wall particle's pressure, free surface is zero
+    owner = np.asarray(system.owner)
+    dummies = np.asarray(P.kind) == DUMMY
+    np.testing.assert_array_equal(np.asarray(p_pcg)[dummies], np.asarray(p_pcg)[owner[dummies]])
+    assert np.all(np.asarray(p_pcg)[np.asarray(free)] == 0)
+    # an iteration limit that is too small is reported, not hidden
+    _, short = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=3)
+    assert not bool(short.converged) and int(short.iterations) == 3
+
+
+def test_shao_lo_laplacian_of_quadratic():
+    """div(grad p / rho) of p = x^2 + 2 y^2 is 6 / rho0 at interior lattice particles."""
+    dr, k = 0.01, Kernel("cubic")
+    h = 1.2 * dr
+    g = (np.arange(30) + 0.5) * dr
+    pos = jnp.asarray(np.stack(np.meshgrid(g, g), -1).reshape(-1, 2))
+    mask = jnp.ones(len(pos), bool)
+    from jaxsph.neighbours import make_grid
+    from jaxsph.scenes import lattice_mass
+
+    nb = build_neighbours(pos, mask, k.support * h, make_grid((0, 0), (0.3, 0.3), k.support * h, dr))
+    pairs = make_pairs(pos, nb, k, h)
+    mass = jnp.full(len(pos), lattice_mass(k, 1.2, dr))
+    rho = density(pairs, mass)
+    p = pos[:, 0] ** 2 + 2 * pos[:, 1] ** 2
+    a = laplacian_weights(pairs, rho, mass)
+    lap = -jnp.sum(a * (p[:, None] - p[pairs.idx.clip(0, len(p) - 1)]), axis=1) / mass
+    inner = np.asarray((pos[:, 0] > 0.05) & (pos[:, 0] < 0.25) & (pos[:, 1] > 0.05) & (pos[:, 1] < 0.25))
+    np.testing.assert_allclose(np.asarray(rho)[inner], 1000.0, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(lap)[inner], 6.0 / 1000.0, rtol=0.03)
