@@ -115,6 +115,8 @@ def run(args) -> int:
         (f"height at x={scene.gauge_x}", f"{summary['height_gauge'][-1]:.4f} m at t_end (no public data)")
         if scene.gauge_x is not None else ("height gauge", "-"),
     ]
+    rows.append(("fluid lost", f"{summary['fluid_removed']} removed (left the domain), "
+                               f"{summary['fluid_outside_tank']} through a wall at the end"))
     for e in summary["errors"]:
         tag = "" if e["experimental"] else " [numerical MPS]"
         rows.append((f"{e['quantity']} vs {e['file']}{tag}",

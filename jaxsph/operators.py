@@ -68,6 +68,24 @@ def pressure_gradient(pairs: Pairs, p, rho, mass) -> Float[Array, "n 2"]:
     return jnp.sum(coef[..., None] * pairs.grad, axis=1)
 
 
+def corrected_gradient(pairs: Pairs, p, rho, mass) -> Float[Array, "n 2"]:
+    """First-order consistent gradient ``(grad p)_i = B_i sum_j V_j (p_j - p_i) grad_i W_ij`` with
+    ``V_j = m_j / rho_j`` and ``B_i = [sum_j V_j grad_i W_ij (x) (r_j - r_i)]^-1`` (Bonet & Lok 1999):
+    exact for a linear ``p`` even where the kernel support is truncated. Where ``B_i`` is singular
+    (fewer than two independent neighbours) it falls back to the uncorrected sum. Returns ``(n, 2)``.
+    """
+    vol = gather(mass / rho, pairs.idx)
+    g = vol[..., None] * pairs.grad  # (n, k, 2)
+    s = jnp.sum(g * (gather(p, pairs.idx) - p[:, None])[..., None], axis=1)  # (n, 2)
+    m = jnp.einsum("nka,nkb->nab", g, -pairs.rij)  # sum_j V_j gradW (x) (r_j - r_i)
+    det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    ok = det > 0.1
+    safe = jnp.where(ok, det, 1.0)
+    bx = (m[:, 1, 1] * s[:, 0] - m[:, 0, 1] * s[:, 1]) / safe
+    by = (-m[:, 1, 0] * s[:, 0] + m[:, 0, 0] * s[:, 1]) / safe
+    return jnp.where(ok[:, None], jnp.stack([bx, by], axis=1), s)
+
+
 def _f_ij(pairs: Pairs):
     """``F_ij = r_ij . grad_i W_ij / (|r_ij|^2 + eta^2)`` (<= 0), eta = 0.1 h."""
     eta2 = (0.1 * pairs.h) ** 2

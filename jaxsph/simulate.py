@@ -29,7 +29,7 @@ __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "s
 
 
 class SimulationError(RuntimeError):
-    """A run that cannot go on (non-finite values, a particle outside the grid). ``result`` holds
+    """A run that cannot go on (non-finite values, capacities that keep overflowing). ``result`` holds
     everything computed up to the failure."""
 
     def __init__(self, message, result=None):
@@ -105,6 +105,17 @@ class Result:
                 out.append(e)
         return out
 
+    def fluid_outside_tank(self, tolerance: float | None = None) -> int:
+        """Fluid particles whose centre lies beyond a wall face by more than ``tolerance`` (default
+        ``dr/2``: beyond the wall row, i.e. through a wall) at the end of the run."""
+        if self.state is None:
+            return 0
+        P, s = self.state.particles, self.scene
+        f = np.asarray(P.kind) == FLUID
+        x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
+        h = 0.5 * s.dr if tolerance is None else tolerance
+        return int(np.sum((x < -h) | (x > s.length + h) | (y < -h)))
+
     def cg_stats(self) -> dict:
         it = self.steps["cg_iterations"]
         return {"median": float(np.median(it)), "max": int(np.max(it)), "mean": float(np.mean(it)),
@@ -125,6 +136,8 @@ class Result:
             "density_error_max": float(np.max(self.steps["density_error"])),
             "density_error_mean": float(np.mean(self.steps["density_error_mean"])),
             "grid": {"cell_capacity": self.grid.cell_capacity, "max_neighbours": self.grid.max_neighbours},
+            "fluid_removed": int(np.sum(self.steps["removed"])) if "removed" in self.steps else 0,
+            "fluid_outside_tank": self.fluid_outside_tank(),
             "completed": self.completed, "notes": self.notes,
             "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
             "height_gauge": self.height_gauge.tolist(), "errors": self.errors(),
@@ -150,8 +163,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         snapshot_times: times [s] at which to keep the particles (default: 4 evenly spaced).
         physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta`` ... of ``Physics``.
     Raises:
-        SimulationError: on non-finite values or a particle outside the grid (``.result`` keeps the
-        series up to the last good frame).
+        SimulationError: on non-finite values (``.result`` keeps the series up to the last good frame).
+        Fluid particles thrown out of the grid are removed and reported in ``notes`` and the summary.
     """
     t_end = scene.t_end if t_end is None else t_end
     if not (isinstance(t_end, (int, float)) and t_end > 0):
@@ -210,10 +223,10 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
             k = int(np.argmax(info.nonfinite))
             error = f"non-finite position or pressure at step {done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s"
             break
-        if info.outside.any():
-            k = int(np.argmax(info.outside))
-            error = f"a particle left the neighbour grid at t = {float(state.t) + (k + 1) * dt:.5f} s"
-            break
+        if info.removed.any():
+            k = int(np.argmax(info.removed > 0))
+            notes.append(f"{int(info.removed.sum())} fluid particle(s) left the domain (thrown out of the "
+                         f"neighbour grid) near t = {float(state.t) + (k + 1) * dt:.4f} s and were removed")
         state = new_state
         done += 1
         series.append(diag.tolist())

@@ -23,8 +23,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import Grid, build_neighbours
-from .operators import density, gather, make_pairs, pressure_gradient, viscous_acceleration
-from .particles import FLUID, Particles
+from .operators import corrected_gradient, density, make_pairs, pressure_gradient, viscous_acceleration
+from .particles import FLUID, PAD, Particles
 from .pressure import assemble_ppe, solve_ppe
 
 __all__ = ["Physics", "Params", "State", "StepInfo", "make_step", "time_step"]
@@ -41,9 +41,6 @@ class Physics(eqx.Module):
         viscous: include the laminar viscous term (eq. 8).
         moving_walls: the scene has walls with prescribed motion.
         tol, maxiter: CG relative tolerance and iteration limit;  solver: ``"pcg"`` or ``"jax"``.
-        source: PPE right-hand side. ``"paper"``: eq. (14), ``(rho0 - rho*) / (rho0 dt^2)``.
-            ``"mixed"``: ``div u* / dt + relaxation * (rho0 - rho*) / (rho0 dt^2)`` (a velocity-divergence
-            source with a relaxed density-invariant correction, Asai et al. 2012), see ``ppe_source``.
     """
 
     kernel: Kernel
@@ -56,8 +53,8 @@ class Physics(eqx.Module):
     tol: float = eqx.field(static=True, default=1e-6)
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
-    source: str = eqx.field(static=True, default="paper")
-    relaxation: float = eqx.field(static=True, default=0.05)
+    position_update: str = eqx.field(static=True, default="trapezoid")
+    surface_gradient: str = eqx.field(static=True, default="symmetric")
 
 
 class Params(eqx.Module):
@@ -90,7 +87,8 @@ class StepInfo(eqx.Module):
     ``density_error = max (rho* - rho0) / rho0`` over fluid particles off the free surface (the
     largest compression that the PPE removes) and ``density_error_mean``, the mean of
     ``|rho* - rho0| / rho0`` over them; ``n_free_surface``; ``overflow`` (a neighbour or cell capacity
-    was exceeded: the step must be re-run with larger buffers); ``outside`` (a particle left the grid);
+    was exceeded: the step must be re-run with larger buffers); ``outside`` (a particle was outside the grid at ``r*``); ``removed`` (fluid particles that left the
+    grid in this step and were turned into padding);
     ``radius_too_large`` (search radius above the cell size); ``nonfinite`` (NaN/Inf in the new state).
     """
 
@@ -103,6 +101,7 @@ class StepInfo(eqx.Module):
     n_free_surface: Int[Array, ""]
     overflow: Bool[Array, ""]
     outside: Bool[Array, ""]
+    removed: Int[Array, ""]
     radius_too_large: Bool[Array, ""]
     nonfinite: Bool[Array, ""]
 
@@ -117,20 +116,6 @@ def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 
     if viscous and nu > 0:
         dt = min(dt, 0.125 * h * h / nu)
     return dt
-
-
-def ppe_source(physics: Physics, pairs, rho_star, u_star, mass, dt):
-    """Right-hand side ``s`` of ``div(grad p / rho*) = s`` (n,).
-
-    ``paper`` (eq. 14): ``s = (rho0 - rho*) / (rho0 dt^2)``. ``mixed``: ``s = div u* / dt + relaxation
-    (rho0 - rho*) / (rho0 dt^2)`` with ``div u*_i = (1/rho*_i) sum_j m_j (u*_j - u*_i) . grad_i W_ij``.
-    """
-    dens = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)
-    if physics.source == "paper":
-        return dens
-    uij = gather(u_star, pairs.idx) - u_star[:, None, :]
-    div = jnp.sum(gather(mass, pairs.idx) * jnp.sum(uij * pairs.grad, axis=-1), axis=1) / rho_star
-    return div / dt + physics.relaxation * dens
 
 
 def make_step(physics: Physics, grid: Grid, dt: float):
@@ -160,14 +145,31 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         nb = build_neighbours(r_star, mask, radius, grid)
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
-        source = ppe_source(physics, pairs, rho_star, u_star, P.mass, dt)
+        source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
                                        physics.beta, source)
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
-        u_new = jnp.where(fluid, u_star - pressure_gradient(pairs, p, rho_star, P.mass) * dt, P.vel)
-        pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)
+        grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
+        if physics.surface_gradient == "corrected_all":
+            grad_p = corrected_gradient(pairs, p, rho_star, P.mass) / rho_star[:, None]
+        if physics.surface_gradient == "corrected":
+            grad_p = jnp.where(free[:, None], corrected_gradient(pairs, p, rho_star, P.mass) / rho_star[:, None],
+                               grad_p)
+        u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
+        if physics.position_update == "trapezoid":  # eq. (16)
+            pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)
+        else:  # "projected": r* moved by the pressure correction, r_t + u_{t+1} dt
+            pos_new = jnp.where(fluid, P.pos + u_new * dt, r_star)
 
-        new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p), P, (pos_new, u_new, rho_star, p))
+        # a fluid particle thrown out of the neighbour grid (spray over the open top) is taken out of
+        # the simulation: it becomes padding and is counted in ``removed`` (the driver reports it)
+        lo = jnp.asarray(grid.origin)
+        hi = lo + grid.cell * jnp.asarray(grid.shape)
+        gone = (P.kind == FLUID) & jnp.any((pos_new < lo) | (pos_new >= hi), axis=1)
+        kind_new = jnp.where(gone, PAD, P.kind)
+        u_new = jnp.where(gone[:, None], 0.0, u_new)
+        new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p, q.kind), P,
+                          (pos_new, u_new, rho_star, p, kind_new))
         fl = P.kind == FLUID
         speed = jnp.where(fl, jnp.linalg.norm(u_new, axis=1), 0.0)
         derr = jnp.where(system.active & fl, (rho_star - physics.rho0) / physics.rho0, 0.0)
@@ -186,6 +188,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             n_free_surface=jnp.sum(free & fl).astype(jnp.int32),
             overflow=overflow,
             outside=outside,
+            removed=jnp.sum(gone).astype(jnp.int32),
             radius_too_large=nb.radius_too_large,
             nonfinite=~(jnp.all(jnp.isfinite(pos_new)) & jnp.all(jnp.isfinite(p))),
         )

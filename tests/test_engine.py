@@ -12,13 +12,6 @@ from jaxsph.simulate import physics_for
 RHO, G = 1000.0, 9.81
 
 
-def _fluid_outside(scene, pos, kind, tolerance=0.0):
-    """Fluid particles whose centre lies beyond a wall face (by more than ``tolerance``)."""
-    f = kind == FLUID
-    x, y = pos[f, 0], pos[f, 1]
-    return int(np.sum((x < -tolerance) | (x > scene.length + tolerance) | (y < -tolerance)))
-
-
 @pytest.mark.xfail(strict=True, reason="known: the free surface beside the side walls is not at rest; "
                    "after 1 s particles have moved several dr (issue 2 closing note)")
 def test_hydrostatic_tank_at_rest():
@@ -42,7 +35,8 @@ def test_short_dam_break_conserves_mass_and_stays_in_tank():
     P = r.state.particles
     np.testing.assert_array_equal(np.asarray(P.mass), np.asarray(P0.mass))  # mass is carried exactly
     np.testing.assert_array_equal(np.asarray(P.kind), np.asarray(P0.kind))  # nobody changes kind
-    assert _fluid_outside(scene, np.asarray(P.pos), np.asarray(P.kind)) == 0
+    assert r.fluid_outside_tank(tolerance=0.0) == 0  # no centre beyond a wall face
+    assert int(np.sum(r.steps["removed"])) == 0
     assert np.all(np.isfinite(np.asarray(P.pos)))
     assert r.cg_stats()["unconverged_steps"] == 0
     assert r.front[-1] > r.front[0] * 1.5  # it did collapse
@@ -58,8 +52,7 @@ def test_case1_front_against_koshizuka_oka():
     assert e["mre"] <= 20.41
     assert e["mre"] <= 12.0  # our own bound, a margin over the measured value
     # through the impact on the right wall (t ~ 0.27 s) no fluid particle crosses a wall row
-    P = r.state.particles
-    assert _fluid_outside(scene, np.asarray(P.pos), np.asarray(P.kind), tolerance=0.5 * scene.dr) == 0
+    assert r.fluid_outside_tank() == 0
 
 
 def test_capacity_overflow_regrows_and_does_not_change_results():
