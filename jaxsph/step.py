@@ -41,6 +41,12 @@ class Physics(eqx.Module):
         viscous: include the laminar viscous term (eq. 8).
         moving_walls: the scene has walls with prescribed motion.
         tol, maxiter: CG relative tolerance and iteration limit;  solver: ``"pcg"`` or ``"jax"``.
+        surface_gradient: pressure gradient on free-surface particles. ``"symmetric"`` (the paper,
+            eq. 7, used everywhere). ``"corrected"``: the first-order consistent gradient
+            (``operators.corrected_gradient``) on free-surface particles only. With eq. (7) and p = 0 a
+            surface particle of a flat surface at rest gets about half the pressure support that balances
+            gravity (cubic spline, h = 1.2 dr), so the surface row sinks into the one below;
+            the corrected gradient balances it exactly for a linear pressure.
     """
 
     kernel: Kernel
@@ -53,7 +59,6 @@ class Physics(eqx.Module):
     tol: float = eqx.field(static=True, default=1e-6)
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
-    position_update: str = eqx.field(static=True, default="trapezoid")
     surface_gradient: str = eqx.field(static=True, default="symmetric")
 
 
@@ -150,16 +155,11 @@ def make_step(physics: Physics, grid: Grid, dt: float):
                                        physics.beta, source)
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
-        if physics.surface_gradient == "corrected_all":
-            grad_p = corrected_gradient(pairs, p, rho_star, P.mass) / rho_star[:, None]
         if physics.surface_gradient == "corrected":
             grad_p = jnp.where(free[:, None], corrected_gradient(pairs, p, rho_star, P.mass) / rho_star[:, None],
                                grad_p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
-        if physics.position_update == "trapezoid":  # eq. (16)
-            pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)
-        else:  # "projected": r* moved by the pressure correction, r_t + u_{t+1} dt
-            pos_new = jnp.where(fluid, P.pos + u_new * dt, r_star)
+        pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
 
         # a fluid particle thrown out of the neighbour grid (spray over the open top) is taken out of
         # the simulation: it becomes padding and is counted in ``removed`` (the driver reports it)
