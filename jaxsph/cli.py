@@ -34,6 +34,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="gate lifting speed [m/s] (default: none for dam-break, 0.86 for cruchaga)")
     r.add_argument("--nu", type=float, default=None, help="kinematic viscosity [m^2/s] (0: inviscid)")
     r.add_argument("--cfl", type=float, default=0.2, help="Courant number of the time-step rule")
+    r.add_argument("--ppe-source", choices=("paper", "mixed"), default="paper",
+                   help="PPE right-hand side: the paper's density-invariant eq. (14), or the mixed "
+                        "velocity-divergence + relaxed (0.05) density source, robust at impacts")
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
     r.add_argument("--out", default=None, help="output directory (default: runs/SCENE)")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -79,11 +82,13 @@ def run(args) -> int:
     os.makedirs(out, exist_ok=True)
     failed = None
     try:
-        result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet)
+        result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet,
+                          relaxation=0.05 if args.ppe_source == "mixed" else None)
     except SimulationError as exc:
         result, failed = exc.result, str(exc)
     summary = result.summary()
     summary["precision"] = "float32" if args.float32 else "float64"
+    summary["ppe_source"] = args.ppe_source
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
     with open(os.path.join(out, "series.csv"), "w", newline="") as f:

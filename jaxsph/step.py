@@ -23,7 +23,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import Grid, build_neighbours
-from .operators import corrected_gradient, density, make_pairs, pressure_gradient, viscous_acceleration
+from .operators import corrected_gradient, density, gather, make_pairs, pressure_gradient, viscous_acceleration
 from .particles import FLUID, PAD, Particles
 from .pressure import assemble_ppe, solve_ppe
 
@@ -47,6 +47,13 @@ class Physics(eqx.Module):
             surface particle of a flat surface at rest gets about half the pressure support that balances
             gravity (cubic spline, h = 1.2 dr), so the surface row sinks into the one below;
             the corrected gradient balances it exactly for a linear pressure.
+        relaxation: ``None`` (the paper): the PPE source is eq. (14), ``(rho0 - rho*) / (rho0 dt^2)``.
+            A number ``alpha``: the mixed source ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``
+            (velocity divergence plus a relaxed density-invariant correction, as in Asai et al. 2012).
+            Eq. (14) asks the projection to undo all of the accumulated density error in one step, so
+            its velocity kick grows like ``1/dt``; measured on case 1 at dr = 0.003 the paper's source
+            reaches a CFL number of 19 at the impact on the right wall and throws 10 particles out, the
+            mixed source (alpha = 0.05) stays below 0.33 and throws out one.
     """
 
     kernel: Kernel
@@ -60,6 +67,7 @@ class Physics(eqx.Module):
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
     surface_gradient: str = eqx.field(static=True, default="symmetric")
+    relaxation: float | None = eqx.field(static=True, default=None)
 
 
 class Params(eqx.Module):
@@ -151,6 +159,10 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
         source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
+        if physics.relaxation is not None:
+            uij = gather(u_star, pairs.idx) - u_star[:, None, :]
+            div = jnp.sum(gather(P.mass, pairs.idx) * jnp.sum(uij * pairs.grad, axis=-1), axis=1) / rho_star
+            source = div / dt + physics.relaxation * source
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
                                        physics.beta, source)
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)

@@ -107,3 +107,14 @@ def test_scene_computes_only_what_it_needs():
     assert len(inviscid) < len(viscous)
     # without a gate, no moving-wall update: the gate step reads the `moving` mask, the other does not
     assert len(gate) > len(inviscid)
+
+
+def test_mixed_source_case1_is_bounded():
+    """The mixed PPE source keeps case 1 through the impact with a bounded CFL number and the front
+    error of the paper's source (dr = 0.008, t = 0.3 s)."""
+    scene = koshizuka_oka(dr=0.008)
+    r = simulate(scene, t_end=0.3, progress=False, relaxation=0.05)
+    e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
+    assert e["mre"] <= 12.0
+    assert float(np.max(r.steps["cfl"])) < 0.5
+    assert r.fluid_outside_tank() == 0 and int(np.sum(r.steps["removed"])) == 0

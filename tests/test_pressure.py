@@ -88,3 +88,27 @@ def test_shao_lo_laplacian_of_quadratic():
     inner = np.asarray((pos[:, 0] > 0.05) & (pos[:, 0] < 0.25) & (pos[:, 1] > 0.05) & (pos[:, 1] < 0.25))
     np.testing.assert_allclose(np.asarray(rho)[inner], 1000.0, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(lap)[inner], 6.0 / 1000.0, rtol=0.03)
+
+
+def test_corrected_gradient_exact_for_linear_pressure_at_a_surface():
+    """On a half-filled lattice (a free surface), the corrected gradient of p = a + b.x is b at every
+    particle, the symmetric form (eq. 7) is not at the surface rows."""
+    from jaxsph.neighbours import make_grid
+    from jaxsph.operators import corrected_gradient, pressure_gradient
+    from jaxsph.scenes import lattice_mass
+
+    dr, k = 0.01, Kernel("cubic")
+    h = 1.2 * dr
+    g = (np.arange(16) + 0.5) * dr
+    pos = jnp.asarray(np.stack(np.meshgrid(g, g), -1).reshape(-1, 2))
+    nb = build_neighbours(pos, jnp.ones(len(pos), bool), k.support * h,
+                          make_grid((0, 0), (0.16, 0.16), k.support * h, dr))
+    pairs = make_pairs(pos, nb, k, h)
+    mass = jnp.full(len(pos), lattice_mass(k, 1.2, dr))
+    rho = density(pairs, mass)
+    p = 100.0 + 3.0 * pos[:, 0] - 7.0 * pos[:, 1]
+    grad = np.asarray(corrected_gradient(pairs, p, rho, mass))
+    np.testing.assert_allclose(grad, np.broadcast_to([3.0, -7.0], grad.shape), rtol=1e-9, atol=1e-9)
+    top = np.asarray(pos[:, 1]) > 0.15
+    sym = np.asarray(pressure_gradient(pairs, p, rho, mass) * rho[:, None])
+    assert np.max(np.abs(sym[top, 1] + 7.0)) > 1.0  # eq. (7) is far off where the support is cut
