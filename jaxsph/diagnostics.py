@@ -2,8 +2,9 @@
 
 - surge front: leading edge of the fluid, ``max x_i + dr/2`` over fluid particles, measured from the
   inner face of the left wall (so ``Z = x / W = 1`` at t = 0);
-- residual column height at the left wall and water height at a gauge: ``max y_i + dr/2`` over fluid
-  particles whose centre lies within ``dr`` of the gauge line (for the left wall, of ``x = dr``);
+- residual column height at the left wall (on the line ``x = dr/2`` through the first particle column)
+  and water level at a gauge: the highest point where the interpolated fluid fraction is >= 1/2
+  (``height_at``), so that isolated spray does not count;
 - errors, eqs. (20)-(21): ``MRE = mean |e - s| / |e| * 100`` (points with ``e = 0`` left out),
   ``RMSE = sqrt(mean (e - s)^2)`` and ``NRMSE = RMSE / (max e - min e) * 100``, computed in each data
   file's own normalisation at the data's times (the simulated series is interpolated linearly).
@@ -34,10 +35,21 @@ def front(pos, kind, dr):
     return jnp.max(jnp.where(kind == FLUID, pos[:, 0], -jnp.inf)) + 0.5 * dr
 
 
-def height_at(pos, kind, x, dr):
-    """Water height [m] at ``x``: ``max y_i + dr/2`` over fluid particles with ``|x_i - x| < dr`` (0 if dry)."""
-    near = (kind == FLUID) & (jnp.abs(pos[:, 0] - x) < dr)
-    return jnp.maximum(jnp.max(jnp.where(near, pos[:, 1] + 0.5 * dr, 0.0)), 0.0)
+def height_at(pos, kind, x, dr, y_max):
+    """Water level [m] at ``x``: the highest point of the vertical line at ``x`` where the fluid's
+    kernel-interpolated volume fraction ``c(y) = sum_j dr^2 W(|(x, y) - r_j|, dr)`` (cubic spline over
+    fluid particles) is at least 1/2; 0 if the line is dry.
+
+    On a flat lattice ``c = 1/2`` lies on the particles' outer edge, so the level starts at the
+    column height; an isolated droplet (``c <= 0.32``) does not count. Sampled every ``dr/4`` up to
+    ``y_max`` (static). pos ``(n, 2)``, kind ``(n,)``.
+    """
+    from .kernels import Kernel
+
+    ys = (jnp.arange(int(math.ceil(4 * y_max / dr))) + 0.5) * (0.25 * dr)  # (s,)
+    d = jnp.sqrt((pos[None, :, 0] - x) ** 2 + (ys[:, None] - pos[None, :, 1]) ** 2)  # (s, n)
+    c = jnp.sum(jnp.where(kind[None, :] == FLUID, Kernel("cubic").w(d, dr), 0.0), axis=1) * dr**2
+    return jnp.max(jnp.where(c >= 0.5, ys + 0.125 * dr, 0.0))
 
 
 @dataclasses.dataclass(frozen=True)

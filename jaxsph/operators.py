@@ -13,8 +13,8 @@ from jaxtyping import Array, Bool, Float
 from .kernels import Kernel
 from .neighbours import Neighbours
 
-__all__ = ["Pairs", "gather", "make_pairs", "density", "pressure_gradient", "viscous_acceleration",
-           "laplacian_weights"]
+__all__ = ["Pairs", "gather", "make_pairs", "density", "pressure_gradient", "corrected_gradient",
+           "divergence", "viscous_acceleration", "laplacian_weights"]
 
 
 def gather(x, idx):
@@ -66,6 +66,12 @@ def pressure_gradient(pairs: Pairs, p, rho, mass) -> Float[Array, "n 2"]:
     pr = p / rho**2
     coef = gather(mass, pairs.idx) * (pr[:, None] + gather(pr, pairs.idx))
     return jnp.sum(coef[..., None] * pairs.grad, axis=1)
+
+
+def divergence(pairs: Pairs, vel, rho, mass) -> Float[Array, " n"]:
+    """``(div u)_i = (1/rho_i) sum_j m_j (u_j - u_i) . grad_i W_ij``."""
+    uji = gather(vel, pairs.idx) - vel[:, None, :]
+    return jnp.sum(gather(mass, pairs.idx) * jnp.sum(uji * pairs.grad, axis=-1), axis=1) / rho
 
 
 def corrected_gradient(pairs: Pairs, p, rho, mass) -> Float[Array, "n 2"]:

@@ -56,16 +56,21 @@ def rollout(step, state: State, params: Params, n_steps: int):
     return jax.lax.scan(lambda s, _: step(s, params), state, None, length=n_steps)
 
 
-def _frame_fn(step, n_sub: int, dr: float, gauge_x: float | None):
+def diagnostics(P, scene: Scene):
+    """``[front, height_left, height_gauge]`` [m] of particles ``P`` (see ``diagnostics``)."""
+    dr = scene.dr
+    y_max = 1.5 * max(scene.tank[1], scene.column[1])
+    return jnp.stack([
+        front(P.pos, P.kind, dr),
+        height_at(P.pos, P.kind, 0.5 * dr, dr, y_max),
+        height_at(P.pos, P.kind, scene.gauge_x, dr, y_max) if scene.gauge_x is not None else jnp.nan,
+    ])
+
+
+def _frame_fn(step, n_sub: int, scene: Scene):
     def frame(state, params):
         state, info = rollout(step, state, params, n_sub)
-        P = state.particles
-        diag = jnp.stack([
-            front(P.pos, P.kind, dr),
-            height_at(P.pos, P.kind, dr, dr),
-            height_at(P.pos, P.kind, gauge_x, dr) if gauge_x is not None else jnp.nan,
-        ])
-        return state, info, diag
+        return state, info, diagnostics(state.particles, scene)
 
     return jax.jit(frame)
 
@@ -183,7 +188,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     def compiled(grid):
         nonlocal compile_s
         t0 = time.perf_counter()
-        fn = _frame_fn(make_step(physics, grid, dt), n_sub, scene.dr, scene.gauge_x)
+        fn = _frame_fn(make_step(physics, grid, dt), n_sub, scene)
         fn = fn.lower(state, params).compile()
         compile_s += time.perf_counter() - t0
         return fn
@@ -193,10 +198,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         return {"t": float(st.t), "pos": np.asarray(P.pos), "p": np.asarray(P.p), "kind": np.asarray(P.kind)}
 
     frame = compiled(grid)
-    P0 = state.particles
-    d0 = [float(front(P0.pos, P0.kind, scene.dr)), float(height_at(P0.pos, P0.kind, scene.dr, scene.dr)),
-          float(height_at(P0.pos, P0.kind, scene.gauge_x, scene.dr)) if scene.gauge_x is not None else math.nan]
-    series, infos = [d0], []
+    series, infos = [np.asarray(diagnostics(state.particles, scene)).tolist()], []
     snapshots = [snap(state)] if 0 in snap_frames else []
     runtime, regrows, done, error = 0.0, 0, 0, None
     report_every = max(1, n_frames // 10)

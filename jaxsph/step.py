@@ -23,7 +23,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import Grid, build_neighbours
-from .operators import corrected_gradient, density, gather, make_pairs, pressure_gradient, viscous_acceleration
+from .operators import corrected_gradient, density, divergence, make_pairs, pressure_gradient, viscous_acceleration
 from .particles import FLUID, PAD, Particles
 from .pressure import assemble_ppe, solve_ppe
 
@@ -100,8 +100,9 @@ class StepInfo(eqx.Module):
     ``density_error = max (rho* - rho0) / rho0`` over fluid particles off the free surface (the
     largest compression that the PPE removes) and ``density_error_mean``, the mean of
     ``|rho* - rho0| / rho0`` over them; ``n_free_surface``; ``overflow`` (a neighbour or cell capacity
-    was exceeded: the step must be re-run with larger buffers); ``outside`` (a particle was outside the grid at ``r*``); ``removed`` (fluid particles that left the
-    grid in this step and were turned into padding);
+    was exceeded: the step must be re-run with larger buffers); ``outside`` (a particle was outside
+    the grid at ``r*``); ``removed`` (fluid particles that left the grid in this step and were turned
+    into padding);
     ``radius_too_large`` (search radius above the cell size); ``nonfinite`` (NaN/Inf in the new state).
     """
 
@@ -160,9 +161,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         rho_star = density(pairs, P.mass)
         source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
         if physics.relaxation is not None:
-            uij = gather(u_star, pairs.idx) - u_star[:, None, :]
-            div = jnp.sum(gather(P.mass, pairs.idx) * jnp.sum(uij * pairs.grad, axis=-1), axis=1) / rho_star
-            source = div / dt + physics.relaxation * source
+            source = divergence(pairs, u_star, rho_star, P.mass) / dt + physics.relaxation * source
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
                                        physics.beta, source)
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
