@@ -114,9 +114,9 @@ def run(args) -> int:
         ("compile time", f"{summary['compile_s']:.2f} s"),
         ("run time", f"{summary['runtime_s']:.2f} s"),
         ("CG iterations", f"median {cg['median']:.0f}, max {cg['max']}, max residual {cg['max_residual']:.1e}, "
-                          f"unconverged steps {cg['unconverged_steps']}"),
+                          f"unconverged steps {cg['unconverged_steps']}" if summary["steps"] else "-"),
         ("density error", f"max compression {summary['density_error_max'] * 100:.2f} %, "
-                          f"mean |err| {summary['density_error_mean'] * 100:.3f} %"),
+                          f"mean |err| {summary['density_error_mean'] * 100:.3f} %" if summary["steps"] else "-"),
         (f"height at x={scene.gauge_x}", f"{summary['height_gauge'][-1]:.4f} m at t_end (no public data)")
         if scene.gauge_x is not None else ("height gauge", "-"),
     ]

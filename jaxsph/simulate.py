@@ -123,6 +123,8 @@ class Result:
 
     def cg_stats(self) -> dict:
         it = self.steps["cg_iterations"]
+        if len(it) == 0:
+            return {"median": None, "max": None, "mean": None, "max_residual": None, "unconverged_steps": 0}
         return {"median": float(np.median(it)), "max": int(np.max(it)), "mean": float(np.mean(it)),
                 "max_residual": float(np.max(self.steps["cg_residual"])),
                 "unconverged_steps": int(np.sum(~self.steps["cg_converged"]))}
@@ -137,9 +139,9 @@ class Result:
             "runtime_s": self.runtime_s, "compile_s": self.compile_s,
             "steps_per_s": self.n_steps / self.runtime_s if self.runtime_s > 0 else None,
             "cg": self.cg_stats(),
-            "cfl_max": float(np.max(self.steps["cfl"])),
-            "density_error_max": float(np.max(self.steps["density_error"])),
-            "density_error_mean": float(np.mean(self.steps["density_error_mean"])),
+            "cfl_max": float(np.max(self.steps["cfl"], initial=0.0)),
+            "density_error_max": float(np.max(self.steps["density_error"], initial=0.0)),
+            "density_error_mean": float(np.mean(self.steps["density_error_mean"])) if self.n_steps else None,
             "grid": {"cell_capacity": self.grid.cell_capacity, "max_neighbours": self.grid.max_neighbours},
             "fluid_removed": int(np.sum(self.steps["removed"])) if "removed" in self.steps else 0,
             "fluid_outside_tank": self.fluid_outside_tank(),
@@ -166,7 +168,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         capacity: particle-array capacity (default: the live count).
         grid: neighbour grid (default: ``scene.grid(t_end)``); its capacities grow on overflow.
         snapshot_times: times [s] at which to keep the particles (default: 4 evenly spaced).
-        physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta`` ... of ``Physics``.
+        physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta``, ``relaxation``, ``surface_gradient``
+            ... of ``Physics``.
     Raises:
         SimulationError: on non-finite values (``.result`` keeps the series up to the last good frame).
         Fluid particles thrown out of the grid are removed and reported in ``notes`` and the summary.

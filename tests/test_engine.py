@@ -118,3 +118,14 @@ def test_mixed_source_case1_is_bounded():
     assert e["mre"] <= 12.0
     assert float(np.max(r.steps["cfl"])) < 0.5
     assert r.fluid_outside_tank() == 0 and int(np.sum(r.steps["removed"])) == 0
+
+
+def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():
+    from jaxsph import SimulationError
+
+    scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01, nu=0.0)
+    with pytest.raises(SimulationError, match="non-finite") as err:
+        simulate(scene, Params(h_ratio=float("nan"), nu=0.0), t_end=0.02, progress=False)
+    s = err.value.result.summary()
+    assert s["completed"] is False and any("non-finite" in n for n in s["notes"])
+    assert len(s["t"]) == len(s["front"]) >= 1
