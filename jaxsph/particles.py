@@ -9,7 +9,6 @@ nothing.
 from __future__ import annotations
 
 import equinox as eqx
-import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 __all__ = ["FLUID", "WALL", "DUMMY", "PAD", "Particles"]

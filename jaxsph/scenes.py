@@ -125,7 +125,7 @@ class Scene:
         dr, nd = self.dr, self.n_dummy
         nx, ny = self.n_cols
         nL, nH = self.tank_cells
-        sites, kinds, owners_ij, moving = [], [], [], []
+        sites, kinds, moving = [], [], []
 
         ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
         fluid_ij = np.stack([ii.ravel(), jj.ravel()], 1)
