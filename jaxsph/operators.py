@@ -74,13 +74,14 @@ def divergence(pairs: Pairs, vel, rho, mass) -> Float[Array, " n"]:
     return jnp.sum(gather(mass, pairs.idx) * jnp.sum(uji * pairs.grad, axis=-1), axis=1) / rho
 
 
-def corrected_gradient(pairs: Pairs, p, rho, mass) -> Float[Array, "n 2"]:
+def corrected_gradient(pairs: Pairs, p, rho, mass, use=None) -> Float[Array, "n 2"]:
     """First-order consistent gradient ``(grad p)_i = B_i sum_j V_j (p_j - p_i) grad_i W_ij`` with
     ``V_j = m_j / rho_j`` and ``B_i = [sum_j V_j grad_i W_ij (x) (r_j - r_i)]^-1`` (Bonet & Lok 1999):
     exact for a linear ``p`` even where the kernel support is truncated. Where ``B_i`` is singular
-    (fewer than two independent neighbours) it falls back to the uncorrected sum. Returns ``(n, 2)``.
+    (fewer than two independent neighbours) it falls back to the uncorrected sum. ``use`` (``(n,)``,
+    optional) marks the particles that may enter the sums. Returns ``(n, 2)``.
     """
-    vol = gather(mass / rho, pairs.idx)
+    vol = gather(mass / rho if use is None else jnp.where(use, mass / rho, 0.0), pairs.idx)
     g = vol[..., None] * pairs.grad  # (n, k, 2)
     s = jnp.sum(g * (gather(p, pairs.idx) - p[:, None])[..., None], axis=1)  # (n, 2)
     m = jnp.einsum("nka,nkb->nab", g, -pairs.rij)  # sum_j V_j gradW (x) (r_j - r_i)

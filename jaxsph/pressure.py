@@ -69,13 +69,16 @@ class PoissonSystem(eqx.Module):
         return jnp.where(self.active, self.fold(self.laplacian(self.expand(u))), u)
 
 
-def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source):
+def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source,
+                 dry_walls: bool = False):
     """The PPE at the predicted positions.
 
     Args:
         pairs: pair geometry at ``r*``; rho: ``(n,)`` ``rho*``; mass, kind, wall_of: ``(n,)``.
         source: ``(n,)`` the right-hand side ``s_i`` of ``div(grad p / rho)_i = s_i``; eq. (14):
             ``s_i = (rho0 - rho*_i) / (rho0 dt^2)``.
+        dry_walls: drop couplings between boundary particles where one belongs to a dry wall (see
+            ``step.Physics``); the weights stay symmetric.
     Returns:
         ``(system, b, free_surface)``: the operator, the right-hand side ``b_i = -m_i s_i`` on unknowns
         (0 elsewhere), and the ``(n,)`` free-surface flag.
@@ -86,6 +89,14 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     active = solid & ~free_surface
     owner = jnp.where(solid | (kind == DUMMY), wall_of, n)
     a = laplacian_weights(pairs, rho, mass)
+    if dry_walls:
+        # pairs of wall/dummy particles where one of them belongs to a dry wall (its wall particle is
+        # on the free surface) carry no PPE coupling: a dry wall is not a free surface of the fluid
+        boundary = (kind == WALL) | (kind == DUMMY)
+        wet = gather(active, owner)  # (n,) the particle's pressure is an unknown
+        dry = boundary & ~wet
+        a = jnp.where((boundary[:, None] & gather(dry, pairs.idx)) | (dry[:, None] & gather(boundary, pairs.idx)),
+                      0.0, a)
     same = gather(owner, pairs.idx) == owner[:, None]
     row = jnp.sum(a, axis=1) - jnp.sum(jnp.where(same, a, 0.0), axis=1)
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]

@@ -54,6 +54,12 @@ class Physics(eqx.Module):
             its velocity kick grows like ``1/dt``; measured on case 1 at dr = 0.003 the paper's source
             reaches a CFL number of 19 at the impact on the right wall and throws 10 particles out, the
             mixed source (alpha = 0.05) stays below 0.33 and throws out one.
+        dry_walls: drop the PPE couplings between wall/dummy particles of which one belongs to a dry
+            wall (its wall particle is on the free surface). With them, the dry wall above the water
+            line acts as a p = 0 boundary for the wet wall below it, which the fluid does not have:
+            the wall pressure at the water line then exceeds the fluid's and pushes the corner
+            particles off the wall (seen in a hydrostatic tank). Also keeps dry walls out of the
+            corrected surface gradient.
     """
 
     kernel: Kernel
@@ -68,6 +74,7 @@ class Physics(eqx.Module):
     solver: str = eqx.field(static=True, default="pcg")
     surface_gradient: str = eqx.field(static=True, default="symmetric")
     relaxation: float | None = eqx.field(static=True, default=None)
+    dry_walls: bool = eqx.field(static=True, default=False)
 
 
 class Params(eqx.Module):
@@ -163,12 +170,14 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         if physics.relaxation is not None:
             source = divergence(pairs, u_star, rho_star, P.mass) / dt + physics.relaxation * source
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
-                                       physics.beta, source)
+                                       physics.beta, source, dry_walls=physics.dry_walls)
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
         if physics.surface_gradient == "corrected":
-            grad_p = jnp.where(free[:, None], corrected_gradient(pairs, p, rho_star, P.mass) / rho_star[:, None],
-                               grad_p)
+            use = (P.kind == FLUID) | system.expand(system.active.astype(p.dtype)).astype(bool) \
+                if physics.dry_walls else None
+            corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / rho_star[:, None]
+            grad_p = jnp.where(free[:, None], corrected, grad_p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
 

@@ -129,3 +129,22 @@ def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():
     s = err.value.result.summary()
     assert s["completed"] is False and any("non-finite" in n for n in s["notes"])
     assert len(s["t"]) == len(s["front"]) >= 1
+
+
+def test_hydrostatic_free_surface_away_from_walls_with_corrected_surface_gradient():
+    """With the corrected free-surface gradient and dry walls, the middle third of a wide tank stays at
+    rest for 1 s: displacement < 0.25 dr (measured 0.06 dr; with the paper's eq. (7) it is 3.9 dr) and
+    pressure within 3 % RMS of rho g (H - y) (measured 2.5 %: p = 0 on the surface particles' centres,
+    half a spacing below H, offsets the profile by rho g dr / 2 = 2.5 % of rho g H at 20 rows)."""
+    from jaxsph import Scene
+
+    scene = Scene("hydrostatic", (0.6, 0.2), (0.6, 0.25), 0.01, released=False)
+    r = simulate(scene, t_end=1.0, dt_out=0.05, progress=False, surface_gradient="corrected", dry_walls=True)
+    P = r.state.particles
+    pos, p, kind = np.asarray(P.pos), np.asarray(P.p), np.asarray(P.kind)
+    pos0 = np.asarray(scene.particles().pos)
+    middle = (kind == FLUID) & (np.abs(pos0[:, 0] - 0.3) < 0.1)
+    disp = np.linalg.norm(pos - pos0, axis=1)[middle] / scene.dr
+    assert disp.max() < 0.25
+    exact = RHO * G * (scene.column[1] - pos0[:, 1])
+    assert np.sqrt(np.mean((p[middle] - exact[middle]) ** 2)) / (RHO * G * scene.column[1]) < 0.03

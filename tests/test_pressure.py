@@ -11,7 +11,7 @@ from jaxsph.operators import laplacian_weights
 from jaxsph.particles import DUMMY, FLUID
 
 
-def _system(gate=False):
+def _system(gate=False, dry_walls=False):
     scene = dam_break(column=(0.06, 0.08), tank=(0.14, 0.1), dr=0.01,
                       gate_speed=0.5 if gate else None)
     P = scene.particles()
@@ -28,13 +28,14 @@ def _system(gate=False):
     rho = density(pairs, P.mass)
     dt = 1e-3
     src = (1000.0 - rho) / (1000.0 * dt**2)
-    system, b, free = assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, 1000.0, 0.98, src)
+    system, b, free = assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, 1000.0, 0.98, src,
+                                   dry_walls=dry_walls)
     return scene, P, system, b, free
 
 
-@pytest.mark.parametrize("gate", [False, True])
-def test_operator_symmetric_positive_definite(gate):
-    scene, P, system, b, free = _system(gate)
+@pytest.mark.parametrize("gate, dry_walls", [(False, False), (True, False), (False, True)])
+def test_operator_symmetric_positive_definite(gate, dry_walls):
+    scene, P, system, b, free = _system(gate, dry_walls)
     n = P.capacity
     A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T  # column j = A e_j
     active = np.asarray(system.active)
