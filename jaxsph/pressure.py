@@ -51,6 +51,11 @@ class PoissonSystem(eqx.Module):
     active: Bool[Array, " n"]
     diag: Float[Array, " n"]
 
+    @property
+    def wet(self) -> Bool[Array, " n"]:
+        """``(n,)`` True where the particle's pressure is an unknown (its own, or its wall particle's)."""
+        return gather(self.active, self.owner)
+
     def expand(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
         """``p = P u``: pressure of every particle (0 on the free surface, a dummy's from its wall)."""
         return gather(jnp.where(self.active, u, 0.0), self.owner)
@@ -93,8 +98,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         # pairs of wall/dummy particles where one of them belongs to a dry wall (its wall particle is
         # on the free surface) carry no PPE coupling: a dry wall is not a free surface of the fluid
         boundary = (kind == WALL) | (kind == DUMMY)
-        wet = gather(active, owner)  # (n,) the particle's pressure is an unknown
-        dry = boundary & ~wet
+        dry = boundary & ~gather(active, owner)  # PoissonSystem.wet, before the system exists
         a = jnp.where((boundary[:, None] & gather(dry, pairs.idx)) | (dry[:, None] & gather(boundary, pairs.idx)),
                       0.0, a)
     same = gather(owner, pairs.idx) == owner[:, None]

@@ -148,7 +148,8 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         P = state.particles
         h = params.h_ratio * physics.dr
         radius = kernel.support * h
-        fluid = (P.kind == FLUID)[:, None]
+        fl = P.kind == FLUID
+        fluid = fl[:, None]
         mask = P.mask
 
         accel = gvec
@@ -174,8 +175,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
         if physics.surface_gradient == "corrected":
-            use = (P.kind == FLUID) | system.expand(system.active.astype(p.dtype)).astype(bool) \
-                if physics.dry_walls else None
+            use = (fl | system.wet) if physics.dry_walls else None
             corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / rho_star[:, None]
             grad_p = jnp.where(free[:, None], corrected, grad_p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
@@ -185,12 +185,11 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         # the simulation: it becomes padding and is counted in ``removed`` (the driver reports it)
         lo = jnp.asarray(grid.origin)
         hi = lo + grid.cell * jnp.asarray(grid.shape)
-        gone = (P.kind == FLUID) & jnp.any((pos_new < lo) | (pos_new >= hi), axis=1)
+        gone = fl & jnp.any((pos_new < lo) | (pos_new >= hi), axis=1)
         kind_new = jnp.where(gone, PAD, P.kind)
         u_new = jnp.where(gone[:, None], 0.0, u_new)
         new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p, q.kind), P,
                           (pos_new, u_new, rho_star, p, kind_new))
-        fl = P.kind == FLUID
         speed = jnp.where(fl, jnp.linalg.norm(u_new, axis=1), 0.0)
         derr = jnp.where(system.active & fl, (rho_star - physics.rho0) / physics.rho0, 0.0)
         overflow = nb.overflow

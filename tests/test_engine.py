@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import FLUID, Params, State, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
+from jaxsph import FLUID, Grid, Params, State, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
 from jaxsph.diagnostics import DATASETS, compare
 from jaxsph.simulate import physics_for
 
@@ -58,7 +58,8 @@ def test_case1_front_against_koshizuka_oka():
 def test_capacity_overflow_regrows_and_does_not_change_results():
     scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=0.0)
     ref = simulate(scene, t_end=0.05, progress=False)
-    tight = scene.grid().__class__(scene.grid().origin, scene.grid().cell, scene.grid().shape, 3, 6)
+    g = scene.grid()
+    tight = Grid(g.origin, g.cell, g.shape, 3, 6)
     r = simulate(scene, t_end=0.05, progress=False, grid=tight)
     assert any("re-allocated" in n for n in r.notes)
     assert r.grid.cell_capacity > 3 and r.grid.max_neighbours > 6
