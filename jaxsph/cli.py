@@ -40,6 +40,17 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
     r.add_argument("--out", default=None, help="output directory (default: runs/SCENE)")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
+    from .reproduce import add_arguments
+
+    q = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper's tables and figures (spacing and kernel sweeps, cached)",
+        description="Run the spacing sweep (dr = 0.003-0.008 m), the kernel comparison (dr = 0.006 m) and a "
+                    "dr = 0.002 m reference for both cases, caching every run, and write Tables 1-5, "
+                    "convergence orders, figures and REPORT.md.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    add_arguments(q)
     return p
 
 
@@ -141,6 +152,10 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             return run(args)
+        if args.command == "reproduce":
+            from .reproduce import run_from_args
+
+            return run_from_args(args)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

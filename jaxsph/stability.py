@@ -1,0 +1,221 @@
+"""Stability suite: stiff and extreme cases, each run to its end and checked for bounded physics
+(``jaxsph stability`` / ``python experiments/stability.py``).
+
+Every case records the largest density error of the fluid off the free surface, the mechanical energy
+``E = sum m (|u|^2 / 2 + g y)`` of the fluid over time, fluid mass and particle count, CG iterations and
+residuals, the time step, and whether the run stopped (with its named error). A case is *stable* when it
+reaches its end time with finite values, no lost fluid, every CG solve converged and no energy gain
+(``max E(t) <= E(0)`` up to 1 % of the potential energy released): the projection and the free-surface
+condition only remove energy, so a gain is a numerical instability.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Case", "CASES", "QUICK_CASES", "run_case", "run_suite", "main"]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One stability case: a scene (``scene`` preset name and its keyword arguments), an end time and
+    the options of ``simulate`` (``cfl``, ``dtype`` "float32"/"float64", physics options)."""
+
+    name: str
+    scene: str
+    scene_kw: dict = field(default_factory=dict)
+    t_end: float | None = None
+    sim_kw: dict = field(default_factory=dict)
+    what: str = ""
+
+
+def _cases(quick: bool) -> list[Case]:
+    dr = 0.02 if quick else 0.008
+    t1 = 0.15 if quick else 0.42
+    c = [
+        Case("hydrostatic", "hydrostatic", {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01},
+             0.3 if quick else 2.0, what="tank at rest, the paper's method"),
+        Case("hydrostatic corrected", "hydrostatic",
+             {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}, 0.3 if quick else 2.0,
+             {"surface_gradient": "corrected", "dry_walls": True}, what="tank at rest, corrected surface gradient"),
+    ]
+    for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.35, 0.5)):
+        c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
+    c.append(Case("cfl 1.0", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 1.0}, what="above the enforced limit"))
+    for nu in ((1e-6, 1e-1) if quick else (1e-6, 1e-4, 1e-2, 1e-1)):
+        c.append(Case(f"nu {nu:g}", "koshizuka-oka", {"dr": dr, "nu": nu}, t1,
+                      what="viscosity; dt limited by 0.125 h^2/nu"))
+    c += [
+        Case("tall column (aspect 4)", "dam-break", {"column": (0.1, 0.4), "tank": (0.6, 0.45), "dr": dr}, t1),
+        Case("wide shallow (aspect 0.25)", "dam-break", {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1),
+        Case("fast gate 5 m/s", "cruchaga", {"dr": dr, "gate_speed": 5.0}, 0.15 if quick else 0.35),
+        Case("slow gate 0.1 m/s", "cruchaga", {"dr": dr, "gate_speed": 0.1}, 0.15 if quick else 0.35),
+        Case("coarse (5 across)", "cruchaga", {"dr": 0.114 / 5}, 0.15 if quick else 0.35),
+        Case("float32", "koshizuka-oka", {"dr": dr}, t1, {"dtype": "float32"}, what="vs the float64 'cfl 0.2' run"),
+    ]
+    if quick:
+        c.append(Case("cfl 0.2", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 0.2}, what="float64 reference"))
+    else:
+        c += [
+            Case("fine dr 0.002", "cruchaga", {"dr": 0.002}, 0.35),
+            Case("violent phase to 1.5 s", "koshizuka-oka", {"dr": dr}, 1.5,
+                 what="impact on the right wall, overturning wave"),
+        ]
+    return c
+
+
+CASES = _cases(False)
+QUICK_CASES = _cases(True)
+
+
+def run_case(case: Case, progress: bool = False) -> dict:
+    """Run one case; returns its record (``status`` "stable", "unstable: ..." or "error: ...")."""
+    import jax.numpy as jnp
+
+    from .scenes import get_scene
+    from .simulate import SimulationError, simulate
+
+    rec = {"case": case.name, "what": case.what, "scene": case.scene, **{k: v for k, v in case.scene_kw.items()},
+           **{k: v for k, v in case.sim_kw.items()}}
+    kw = dict(case.sim_kw)
+    if kw.get("dtype") == "float32":
+        kw["dtype"] = jnp.float32
+    elif "dtype" in kw:
+        kw["dtype"] = jnp.float64
+    t0 = time.perf_counter()
+    try:
+        scene = get_scene(case.scene, **case.scene_kw)
+        r = simulate(scene, t_end=case.t_end, progress=progress, snapshot_times=[], **kw)
+        failed = None
+    except ValueError as exc:  # rejected before any compilation
+        rec.update(status=f"error: {exc}", wall_s=time.perf_counter() - t0)
+        return rec
+    except SimulationError as exc:
+        r, failed = exc.result, str(exc)
+    rec.update(_record(r))
+    rec["wall_s"] = time.perf_counter() - t0
+    problems = []
+    if failed:
+        problems.append(failed)
+    if rec["fluid_lost"]:
+        problems.append(f"{rec['fluid_lost']} fluid particles lost")
+    if rec["cg_unconverged_steps"]:
+        problems.append(f"CG unconverged in {rec['cg_unconverged_steps']} steps")
+    if rec["energy_gain"] is not None and rec["energy_gain"] > 0.01:
+        problems.append(f"energy gain {rec['energy_gain'] * 100:.1f} % of the released potential energy")
+    rec["status"] = "stable" if not problems else ("error: " if failed else "unstable: ") + "; ".join(problems)
+    rec["_result"] = r
+    return rec
+
+
+def _record(r) -> dict:
+    """Numbers of one ``Result``."""
+    e = np.asarray(r.kinetic) + np.asarray(r.potential)
+    pe0 = float(r.potential[0])
+    released = max(pe0 - float(np.min(r.potential)), 1e-300)
+    gain = float(np.max(e - e[0])) / released if len(e) > 1 and released > 1e-12 * abs(pe0) else None
+    cg = r.cg_stats()
+    de = r.steps.get("density_error_abs", r.steps["density_error"])
+    return {
+        "particles": r.scene.counts()["total"], "t_end": float(r.t[-1]), "steps": r.n_steps, "dt": r.dt,
+        "runtime_s": r.runtime_s, "compile_s": r.compile_s,
+        "density_error_max": float(np.max(de, initial=0.0)),
+        "energy_initial": float(e[0]), "energy_final": float(e[-1]), "energy_gain": gain,
+        "fluid_count": [int(r.fluid_count[0]), int(r.fluid_count[-1])],
+        "fluid_mass": [float(r.fluid_mass[0]), float(r.fluid_mass[-1])],
+        "fluid_lost": int(r.fluid_count[0] - r.fluid_count[-1]) + r.fluid_outside_tank(),
+        "cg_median": cg["median"], "cg_max": cg["max"], "cg_max_residual": cg["max_residual"],
+        "cg_unconverged_steps": cg["unconverged_steps"], "cfl_max": float(np.max(r.steps["cfl"], initial=0.0)),
+        "front_final": float(r.front[-1]),
+    }
+
+
+def run_suite(cases, out: str | None = None, progress=print) -> list[dict]:
+    """Run ``cases``, print a table, write ``stability.json`` and ``stability.md`` to ``out``."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    recs = []
+    for i, c in enumerate(cases):
+        rec = run_case(c)
+        recs.append(rec)
+        progress(f"[{i + 1}/{len(cases)}] {c.name}: {rec['status']}"
+                 + (f"  ({rec['steps']} steps, {rec['runtime_s']:.1f} s)" if "steps" in rec else ""))
+    ref = next((r for r in recs if r["case"] == "cfl 0.2"), None)
+    f32 = next((r for r in recs if r["case"] == "float32"), None)
+    if ref and f32 and "_result" in ref and "_result" in f32:
+        a, b = ref["_result"], f32["_result"]
+        n = min(len(a.front), len(b.front))
+        f32["front_diff_vs_float64_m"] = float(np.max(np.abs(np.asarray(a.front[:n]) - np.asarray(b.front[:n]))))
+        f32["runtime_ratio_vs_float64"] = b.runtime_s / a.runtime_s if a.runtime_s > 0 else None
+    table = format_table(recs)
+    progress(table)
+    if out:
+        os.makedirs(out, exist_ok=True)
+        clean = [{k: v for k, v in r.items() if k != "_result"} for r in recs]
+        with open(os.path.join(out, "stability.json"), "w") as fh:
+            json.dump(clean, fh, indent=1, default=float)
+        with open(os.path.join(out, "stability.md"), "w") as fh:
+            fh.write(table + "\n")
+    return recs
+
+
+def _f(v, spec):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return format(v, spec)
+
+
+def format_table(recs) -> str:
+    head = ["case", "status", "particles", "steps", "dt [s]", "run s", "max |drho|/rho0 %", "E gain %",
+            "fluid lost", "CG median/max", "max CG residual", "max CFL"]
+    rows = []
+    for r in recs:
+        if "steps" not in r:
+            rows.append([r["case"], r["status"]] + ["-"] * (len(head) - 2))
+            continue
+        rows.append([r["case"], r["status"], r["particles"], r["steps"], _f(r["dt"], ".2e"), _f(r["runtime_s"], ".1f"),
+                     _f(r["density_error_max"] * 100, ".2f"),
+                     _f(None if r["energy_gain"] is None else r["energy_gain"] * 100, ".2f"), r["fluid_lost"],
+                     f"{_f(r['cg_median'], '.0f')}/{r['cg_max']}", _f(r["cg_max_residual"], ".1e"),
+                     _f(r["cfl_max"], ".2f")])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    extra = [r for r in recs if "front_diff_vs_float64_m" in r]
+    for r in extra:
+        lines.append("")
+        lines.append(f"float32 vs float64 (case 1): max front difference {r['front_diff_vs_float64_m'] * 1000:.2f} mm, "
+                     f"run-time ratio {_f(r['runtime_ratio_vs_float64'], '.2f')}; float64 is the default.")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="coarse spacing and short times (the test-suite subset)")
+    p.add_argument("--out", default="experiments/results", help="directory for stability.json / stability.md")
+    p.add_argument("--only", default=None, help="run only the cases whose name contains this text")
+
+
+def run_from_args(args) -> int:
+    cases = QUICK_CASES if args.quick else CASES
+    if args.only:
+        cases = [c for c in cases if args.only in c.name]
+    recs = run_suite(cases, args.out, progress=lambda m: print(m, flush=True))
+    return 0 if all(r["status"] == "stable" or r["status"].startswith("error") for r in recs) else 1
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="stability", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    return run_from_args(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
