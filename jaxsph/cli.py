@@ -38,6 +38,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="PPE right-hand side: the paper's density-invariant eq. (14), or the mixed "
                         "velocity-divergence + relaxed (0.05) density source, robust at impacts")
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
+    r.add_argument("--strict", action="store_true",
+                   help="stop at the first CG solve that does not converge (default: report and go on)")
     r.add_argument("--out", default=None, help="output directory (default: runs/SCENE)")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
     from .reproduce import add_arguments
@@ -51,6 +53,25 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add_arguments(q)
+    from . import calibrate, stability
+
+    c = sub.add_parser(
+        "calibrate",
+        help="fit h_ratio and a kernel blend weight by gradient descent (optax Adam) to the case-1 front",
+        description="Fit parameters on case 1 against koshizuka_oka_1996_front_pysph.csv through the whole "
+                    "differentiable rollout, print loss and parameters per iteration, then evaluate the fit on "
+                    "runs it was not fitted to (dr = 0.004, case 2, the other digitization).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    calibrate.add_arguments(c)
+    st = sub.add_parser(
+        "stability",
+        help="run the stability suite (stiff and extreme cases) and write a table",
+        description="Hydrostatic tank, CFL and viscosity sweeps, tall/wide columns, fast/slow gates, fine/coarse "
+                    "spacing, the violent phase and float32: each stable or stopped with a named error.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    stability.add_arguments(st)
     return p
 
 
@@ -70,8 +91,6 @@ def _scene(args):
             raise ValueError("tank: the hydrostatic tank is sized by --column W H")
     elif args.column or args.tank:
         raise ValueError(f"column/tank: the preset {args.scene!r} has the laboratory geometry; use dam-break")
-    if args.cfl <= 0 or args.cfl > 0.5:
-        raise ValueError(f"cfl: {args.cfl} outside the allowed range (0, 0.5]")
     return get_scene(args.scene, **kw)
 
 
@@ -93,7 +112,8 @@ def run(args) -> int:
     os.makedirs(out, exist_ok=True)
     failed = None
     try:
-        result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet,
+        result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet, strict=args.strict,
+                          dtype=jax.numpy.float32 if args.float32 else None,
                           relaxation=0.05 if args.ppe_source == "mixed" else None)
     except SimulationError as exc:
         result, failed = exc.result, str(exc)
@@ -112,6 +132,13 @@ def run(args) -> int:
         w.writerow(["step"] + keys)
         for k, row in enumerate(zip(*(result.steps[q] for q in keys))):
             w.writerow([k + 1] + [int(v) if v.dtype.kind in "bi" else float(v) for v in row])
+    if result.state is not None:  # the last good state (on a failed run: the one before the failure)
+        import numpy as np
+
+        P = result.state.particles
+        np.savez_compressed(os.path.join(out, "state.npz"), t=np.asarray(result.state.t), pos=np.asarray(P.pos),
+                            vel=np.asarray(P.vel), p=np.asarray(P.p), rho=np.asarray(P.rho),
+                            kind=np.asarray(P.kind), mass=np.asarray(P.mass))
     plot_series(result, "front", os.path.join(out, "front.png"))
     plot_series(result, "height_left", os.path.join(out, "height.png"))
     plot_snapshots(result, os.path.join(out, "snapshots.png"))
@@ -140,7 +167,7 @@ def run(args) -> int:
     for note in result.notes:
         rows.append(("note", note))
     print(_table(rows))
-    print(f"  wrote {out}/summary.json, series.csv, steps.csv, front.png, height.png, snapshots.png")
+    print(f"  wrote {out}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png")
     if failed:
         print(f"error: {failed} (results up to that point were written)", file=sys.stderr)
         return 1
@@ -152,10 +179,10 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             return run(args)
-        if args.command == "reproduce":
-            from .reproduce import run_from_args
+        if args.command in ("reproduce", "calibrate", "stability"):
+            import importlib
 
-            return run_from_args(args)
+            return importlib.import_module(f".{args.command}", "jaxsph").run_from_args(args)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -53,7 +53,7 @@ def make_pairs(pos: Float[Array, "n 2"], nbrs: Neighbours, kernel: Kernel, h) ->
     w = jnp.where(valid, kernel.w(r, h), 0.0)
     dw = jnp.where(valid, kernel.dw(r, h), 0.0)
     grad = (dw / r)[..., None] * rij
-    return Pairs(nbrs.idx, valid, rij, r, w, dw, grad, kernel.w(jnp.zeros(()), h), jnp.asarray(h))
+    return Pairs(nbrs.idx, valid, rij, r, w, dw, grad, kernel.w(jnp.zeros((), pos.dtype), h), jnp.asarray(h))
 
 
 def density(pairs: Pairs, mass: Float[Array, " n"]) -> Float[Array, " n"]:

@@ -25,7 +25,10 @@ from .particles import FLUID
 from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step
 
-__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup"]
+__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "SERIES"]
+
+#: the largest Courant number ``simulate`` accepts (see ``step.time_step``)
+CFL_MAX = 0.5
 
 
 class SimulationError(RuntimeError):
@@ -56,14 +59,25 @@ def rollout(step, state: State, params: Params, n_steps: int):
     return jax.lax.scan(lambda s, _: step(s, params), state, None, length=n_steps)
 
 
-def diagnostics(P, scene: Scene):
-    """``[front, height_left, height_gauge]`` [m] of particles ``P`` (see ``diagnostics``)."""
+SERIES = ("front", "height_left", "height_gauge", "kinetic", "potential", "fluid_count", "fluid_mass")
+
+
+def diagnostics(P, scene: Scene, g: float = 9.81):
+    """Per-frame series of particles ``P``, in the order of ``SERIES``: front, residual height at the
+    left wall and height at the gauge [m] (see ``diagnostics``); kinetic ``sum m |u|^2 / 2`` and
+    potential ``sum m g y`` energy of the fluid [J/m]; fluid particle count and mass [kg/m]."""
     dr = scene.dr
     y_max = 1.5 * max(scene.tank[1], scene.column[1])
+    fl = P.kind == FLUID
+    m = jnp.where(fl, P.mass, 0.0)
     return jnp.stack([
         front(P.pos, P.kind, dr),
         height_at(P.pos, P.kind, 0.5 * dr, dr, y_max),
         height_at(P.pos, P.kind, scene.gauge_x, dr, y_max) if scene.gauge_x is not None else jnp.nan,
+        0.5 * jnp.sum(m * jnp.sum(P.vel**2, axis=1)),
+        g * jnp.sum(m * P.pos[:, 1]),
+        jnp.sum(fl).astype(m.dtype),
+        jnp.sum(m),
     ])
 
 
@@ -95,6 +109,10 @@ class Result:
     notes: list
     state: State | None = None
     completed: bool = True
+    kinetic: np.ndarray | None = None  # fluid kinetic energy per frame [J/m]
+    potential: np.ndarray | None = None  # fluid potential energy sum m g y per frame [J/m]
+    fluid_count: np.ndarray | None = None  # live fluid particles per frame
+    fluid_mass: np.ndarray | None = None  # fluid mass per frame [kg/m]
 
     @property
     def n_steps(self) -> int:
@@ -148,6 +166,9 @@ class Result:
             "completed": self.completed, "notes": self.notes,
             "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
             "height_gauge": self.height_gauge.tolist(), "errors": self.errors(),
+            "kinetic": None if self.kinetic is None else self.kinetic.tolist(),
+            "potential": None if self.potential is None else self.potential.tolist(),
+            "fluid_count": None if self.fluid_count is None else self.fluid_count.tolist(),
         }
 
 
@@ -158,7 +179,7 @@ def _progress(msg):
 def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None = None,
              dt_out: float = 0.005, cfl: float = 0.2, capacity: int | None = None,
              grid: Grid | None = None, snapshot_times=None, progress: bool = True,
-             max_regrow: int = 8, dtype=None, **physics_kw) -> Result:
+             max_regrow: int = 8, dtype=None, strict: bool = False, **physics_kw) -> Result:
     """Run ``scene`` to ``t_end`` (default: the scene's) and return a ``Result``.
 
     Args:
@@ -168,6 +189,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         capacity: particle-array capacity (default: the live count).
         grid: neighbour grid (default: ``scene.grid(t_end)``); its capacities grow on overflow.
         snapshot_times: times [s] at which to keep the particles (default: 4 evenly spaced).
+        strict: stop with ``SimulationError`` at the first frame in which a CG solve did not converge
+            (default: carry on, count the unconverged steps in ``notes`` and ``steps.csv``).
         physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta``, ``relaxation``, ``surface_gradient``
             ... of ``Physics``.
     Raises:
@@ -177,11 +200,19 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     t_end = scene.t_end if t_end is None else t_end
     if not (isinstance(t_end, (int, float)) and t_end > 0):
         raise ValueError(f"t_end: must be > 0 s, got {t_end!r}")
+    if not (isinstance(cfl, (int, float)) and 0 < cfl <= CFL_MAX):
+        raise ValueError(f"cfl: {cfl!r} outside the allowed range (0, {CFL_MAX}] (the stability suite shows "
+                         f"case 1 stable up to {CFL_MAX}; the default is 0.2)")
+    if not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
+        raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")
     params = params or Params(scene.h_ratio, scene.nu)
+    if dtype is not None:  # every traced value in the run's precision (no silent promotion to float64)
+        params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl)
     physics = physics_for(scene, **physics_kw)
     grid = grid or scene.grid(t_end)
-    state = State(scene.particles(params.h_ratio, capacity, dtype), jnp.zeros((), dtype or float))
+    state = State(scene.particles(params.h_ratio, capacity, dtype, params.kernel_weight),
+                  jnp.zeros((), dtype or float))
     if snapshot_times is None:
         snapshot_times = [t_end * k / 3 for k in range(4)]
     snap_frames = {min(n_frames, round(ts / (t_end / n_frames))) for ts in snapshot_times}
@@ -226,7 +257,16 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
             break
         if info.nonfinite.any():
             k = int(np.argmax(info.nonfinite))
-            error = f"non-finite position or pressure at step {done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s"
+            what = [q for bit, q in ((1, "position"), (2, "velocity"), (4, "pressure"))
+                    if int(info.nonfinite_what[k]) & bit]
+            error = (f"non-finite {', '.join(what)} in {int(info.n_nonfinite[k])} particle(s) at step "
+                     f"{done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s")
+            break
+        if strict and not info.cg_converged.all():
+            k = int(np.argmin(info.cg_converged))
+            error = (f"CG did not converge at step {done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s: "
+                     f"{int(info.cg_iterations[k])} iterations (maxiter {physics.maxiter}), relative residual "
+                     f"{float(info.cg_residual[k]):.2e} > tol {physics.tol:g} (strict mode)")
             break
         if info.removed.any():
             k = int(np.argmax(info.removed > 0))
@@ -252,9 +292,11 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         "cfl": np.zeros(0), "density_error": np.zeros(0), "density_error_mean": np.zeros(0)}
     arr = np.array(series)
     t = np.arange(len(arr)) * n_sub * dt
-    result = Result(scene, {"h_ratio": float(params.h_ratio), "nu": float(params.nu)}, dt, n_sub, t,
+    result = Result(scene, {"h_ratio": float(params.h_ratio), "nu": float(params.nu),
+                            "kernel_weight": float(params.kernel_weight)}, dt, n_sub, t,
                     arr[:, 0], arr[:, 1], arr[:, 2], steps, snapshots, compile_s, runtime, grid, notes,
-                    state, completed=error is None)
+                    state, completed=error is None, kinetic=arr[:, 3], potential=arr[:, 4],
+                    fluid_count=arr[:, 5].astype(int), fluid_mass=arr[:, 6])
     if error:
         result.notes.append("stopped: " + error)
         raise SimulationError(error, result)

@@ -83,14 +83,18 @@ class Params(eqx.Module):
     Attributes:
         h_ratio: smoothing length over spacing, ``h = h_ratio * dr`` (paper: 1.2).
         nu: kinematic viscosity [m^2/s] (water: 1e-6); unused by an inviscid scene.
+        kernel_weight: weight ``w`` of a blended kernel ``(1 - w) W_a + w W_b`` (``Kernel("a+b")``);
+            unused otherwise.
     """
 
     h_ratio: Float[Array, ""]
     nu: Float[Array, ""]
+    kernel_weight: Float[Array, ""]
 
-    def __init__(self, h_ratio=1.2, nu=1e-6):
+    def __init__(self, h_ratio=1.2, nu=1e-6, kernel_weight=0.0):
         self.h_ratio = jnp.asarray(h_ratio, dtype=jnp.result_type(float))
         self.nu = jnp.asarray(nu, dtype=jnp.result_type(float))
+        self.kernel_weight = jnp.asarray(kernel_weight, dtype=jnp.result_type(float))
 
 
 class State(eqx.Module):
@@ -110,7 +114,9 @@ class StepInfo(eqx.Module):
     was exceeded: the step must be re-run with larger buffers); ``outside`` (a particle was outside
     the grid at ``r*``); ``removed`` (fluid particles that left the grid in this step and were turned
     into padding);
-    ``radius_too_large`` (search radius above the cell size); ``nonfinite`` (NaN/Inf in the new state).
+    ``radius_too_large`` (search radius above the cell size); ``nonfinite`` (NaN/Inf in the new state),
+    ``nonfinite_what`` (bits: 1 position, 2 velocity, 4 pressure) and ``n_nonfinite`` (particles);
+    ``density_error_abs = max |rho* - rho0| / rho0`` over fluid particles off the free surface.
     """
 
     cg_iterations: Int[Array, ""]
@@ -125,6 +131,9 @@ class StepInfo(eqx.Module):
     removed: Int[Array, ""]
     radius_too_large: Bool[Array, ""]
     nonfinite: Bool[Array, ""]
+    nonfinite_what: Int[Array, ""]
+    n_nonfinite: Int[Array, ""]
+    density_error_abs: Float[Array, ""]
 
 
 def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 0.2) -> float:
@@ -141,11 +150,13 @@ def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 
 
 def make_step(physics: Physics, grid: Grid, dt: float):
     """The pure step function ``step(state, params) -> (state, info)`` for a fixed ``dt`` [s]."""
-    kernel = physics.kernel
-    gvec = jnp.array([0.0, -physics.g])
 
     def step(state: State, params: Params):
         P = state.particles
+        kernel = physics.kernel
+        if kernel.is_blend:
+            kernel = eqx.tree_at(lambda k: k.weight, kernel, params.kernel_weight)
+        gvec = jnp.array([0.0, -physics.g], P.pos.dtype)
         h = params.h_ratio * physics.dr
         radius = kernel.support * h
         fl = P.kind == FLUID
@@ -183,8 +194,8 @@ def make_step(physics: Physics, grid: Grid, dt: float):
 
         # a fluid particle thrown out of the neighbour grid (spray over the open top) is taken out of
         # the simulation: it becomes padding and is counted in ``removed`` (the driver reports it)
-        lo = jnp.asarray(grid.origin)
-        hi = lo + grid.cell * jnp.asarray(grid.shape)
+        lo = jnp.asarray(grid.origin, P.pos.dtype)
+        hi = lo + grid.cell * jnp.asarray(grid.shape, P.pos.dtype)
         gone = fl & jnp.any((pos_new < lo) | (pos_new >= hi), axis=1)
         kind_new = jnp.where(gone, PAD, P.kind)
         u_new = jnp.where(gone[:, None], 0.0, u_new)
@@ -192,6 +203,10 @@ def make_step(physics: Physics, grid: Grid, dt: float):
                           (pos_new, u_new, rho_star, p, kind_new))
         speed = jnp.where(fl, jnp.linalg.norm(u_new, axis=1), 0.0)
         derr = jnp.where(system.active & fl, (rho_star - physics.rho0) / physics.rho0, 0.0)
+        bad_pos = ~jnp.all(jnp.isfinite(pos_new), axis=1)
+        bad_vel = ~jnp.all(jnp.isfinite(u_new), axis=1)
+        bad_p = ~jnp.isfinite(p)
+        bad = bad_pos | bad_vel | bad_p
         overflow = nb.overflow
         outside = nb.outside
         if physics.viscous:
@@ -209,7 +224,10 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             outside=outside,
             removed=jnp.sum(gone).astype(jnp.int32),
             radius_too_large=nb.radius_too_large,
-            nonfinite=~(jnp.all(jnp.isfinite(pos_new)) & jnp.all(jnp.isfinite(p))),
+            nonfinite=jnp.any(bad),
+            nonfinite_what=(1 * jnp.any(bad_pos) + 2 * jnp.any(bad_vel) + 4 * jnp.any(bad_p)).astype(jnp.int32),
+            n_nonfinite=jnp.sum(bad).astype(jnp.int32),
+            density_error_abs=jnp.max(jnp.abs(derr)),
         )
         return State(new, state.t + dt), info
 
