@@ -65,37 +65,66 @@ _TABLE = {
 KERNELS = tuple(_TABLE)
 
 
+def _w(name, r, h):
+    alpha, s, f, _ = _TABLE[name]
+    q = r / h
+    return jnp.where(q < s, alpha / h**2 * f(q), 0.0)
+
+
+def _dw(name, r, h):
+    alpha, s, _, df = _TABLE[name]
+    q = r / h
+    return jnp.where(q < s, alpha / h**3 * df(q), 0.0)
+
+
 class Kernel(eqx.Module):
     """A radial SPH kernel, chosen by ``name`` (static).
 
     - ``cubic``: cubic B-spline, eq. (3), ``10/(7 pi h^2)``, support ``2h``;
     - ``beta``: the paper's "beta spline", eq. (18) as printed, which is algebraically the cubic spline;
     - ``quintic``: quintic spline, eq. (19), ``7/(478 pi h^2)``, support ``3h``;
-    - ``wendland``: Wendland C2, ``7/(4 pi h^2) (1 - q/2)^4 (2q + 1)``, support ``2h``.
+    - ``wendland``: Wendland C2, ``7/(4 pi h^2) (1 - q/2)^4 (2q + 1)``, support ``2h``;
+    - ``"a+b"`` (e.g. ``cubic+wendland``): the blend ``W = (1 - weight) W_a + weight W_b``, normalised
+      for every ``weight`` in [0, 1], with the larger support of the two. ``weight`` is an ordinary
+      (traced, differentiable) value: the kernel itself can be calibrated by gradient descent.
     """
 
     name: str = eqx.field(static=True, default="cubic")
+    weight: float = 0.0
 
     def __check_init__(self):
-        if self.name not in _TABLE:
-            raise ValueError(f"kernel: unknown kernel {self.name!r}; allowed: {', '.join(KERNELS)}")
+        parts = self.name.split("+")
+        if len(parts) > 2 or any(p not in _TABLE for p in parts):
+            raise ValueError(f"kernel: unknown kernel {self.name!r}; allowed: {', '.join(KERNELS)}, "
+                             "or a blend 'a+b' of two of them")
+
+    @property
+    def parts(self) -> tuple[str, ...]:
+        """The kernel's name, or the two names of a blend."""
+        return tuple(self.name.split("+"))
+
+    @property
+    def is_blend(self) -> bool:
+        return len(self.parts) == 2
 
     @property
     def support(self) -> float:
         """Support radius in units of h (W = 0 for r >= support * h)."""
-        return _TABLE[self.name][1]
+        return max(_TABLE[p][1] for p in self.parts)
+
+    def _mix(self, fn, r, h):
+        if not self.is_blend:
+            return fn(self.name, r, h)
+        a, b = self.parts
+        return (1.0 - self.weight) * fn(a, r, h) + self.weight * fn(b, r, h)
 
     def w(self, r, h):
         """W(r, h) for distances ``r`` (any shape)."""
-        alpha, s, f, _ = _TABLE[self.name]
-        q = r / h
-        return jnp.where(q < s, alpha / h**2 * f(q), 0.0)
+        return self._mix(_w, r, h)
 
     def dw(self, r, h):
         """dW/dr (r, h), the radial derivative; grad_i W_ij = dw(r_ij) * r_ij / |r_ij|."""
-        alpha, s, _, df = _TABLE[self.name]
-        q = r / h
-        return jnp.where(q < s, alpha / h**3 * df(q), 0.0)
+        return self._mix(_dw, r, h)
 
 
 def get_kernel(name: str) -> Kernel:

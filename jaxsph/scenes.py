@@ -18,7 +18,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from .kernels import KERNELS, Kernel
+from .kernels import Kernel
 from .neighbours import Grid, make_grid
 from .particles import DUMMY, FLUID, PAD, WALL, Particles
 
@@ -71,8 +71,7 @@ class Scene:
 
     def __post_init__(self):
         _check_positive("dr", self.dr, upper=min(self.column) / 4)
-        if self.kernel not in KERNELS:
-            raise ValueError(f"kernel: unknown kernel {self.kernel!r}; allowed: {', '.join(KERNELS)}")
+        Kernel(self.kernel)  # ValueError naming the allowed kernels (or blends 'a+b')
         lo, hi = H_RATIO_RANGE
         if not (lo <= self.h_ratio <= hi):
             raise ValueError(f"h_ratio: {self.h_ratio} outside the supported range [{lo}, {hi}]")
@@ -182,11 +181,12 @@ class Scene:
             top += (self.n_cols[1] + self.n_dummy + 2) * self.dr + self.gate_speed * t_end
         return make_grid((-margin, -margin), (self.length + margin, top), radius, self.dr)
 
-    def particles(self, h_ratio=None, capacity: int | None = None, dtype=None) -> Particles:
+    def particles(self, h_ratio=None, capacity: int | None = None, dtype=None, kernel_weight=0.0) -> Particles:
         """The initial particles, padded to ``capacity`` rows (default: the live count).
 
         Masses follow eq. (9), ``m = rho0 / sum_j W_ij``, with the sum over a complete lattice
-        neighbourhood (see ``lattice_mass``); ``h_ratio`` may be a traced value.
+        neighbourhood (see ``lattice_mass``); ``h_ratio`` and a blended kernel's ``kernel_weight`` may be
+        traced values.
         """
         pos, kind, owner, moving = self.lattice()
         m = len(pos)
@@ -196,7 +196,7 @@ class Scene:
         pad = n - m
         dtype = dtype or jnp.result_type(float)
         hr = self.h_ratio if h_ratio is None else h_ratio
-        mass = lattice_mass(Kernel(self.kernel), hr, self.dr)
+        mass = lattice_mass(Kernel(self.kernel, kernel_weight), hr, self.dr)
         vel = np.zeros((m, 2))
         if self.gate_speed is not None:
             vel[moving, 1] = self.gate_speed

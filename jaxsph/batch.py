@@ -1,0 +1,127 @@
+"""Several particle spacings in one compiled call (``jax.vmap``).
+
+Scenes of one case at different spacings have different particle counts and smoothing lengths. They
+are run as one batch by
+
+- padding every scene's particles to a common capacity (padding rows take part in nothing);
+- one neighbour grid for all: cells as wide as the coarsest spacing's kernel support, capacities for
+  the finest spacing's particle density;
+- one time step, the finest spacing's (coarser members are then run at a smaller Courant number than
+  they would be alone);
+- the smoothing length as data: the step computes ``h = h_ratio * dr_ref`` with ``dr_ref`` the finest
+  spacing, so member ``k`` gets ``h_ratio * dr_k / dr_ref``; masses (eq. 9) come from each scene.
+
+``run_spacings(..., batched=False)`` runs the same members one after the other with the same grid and
+time step: the batched result equals it to round-off (tested).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .neighbours import make_grid
+from .simulate import diagnostics, physics_for, setup
+from .step import Params, State, make_step
+
+__all__ = ["BatchResult", "run_spacings"]
+
+
+@dataclass
+class BatchResult:
+    """Per-spacing series at the common frame times ``t`` (``(n_frames + 1,)`` [s]): ``front``,
+    ``height_left``, ``height_gauge`` (each ``(n_spacings, n_frames + 1)`` [m]); ``runtime_s`` (excluding
+    compilation), ``compile_s``; ``scenes``; ``dt``; ``cg_iterations`` ``(n_spacings, n_steps)``."""
+
+    scenes: list
+    t: np.ndarray
+    front: np.ndarray
+    height_left: np.ndarray
+    height_gauge: np.ndarray
+    dt: float
+    runtime_s: float
+    compile_s: float
+    cg_iterations: np.ndarray
+    batched: bool
+
+    def errors(self, k: int) -> list[dict]:
+        """Errors of member ``k`` against every data file of its scene (as ``Result.errors``)."""
+        from .diagnostics import compare, datasets_for
+
+        s = self.scenes[k]
+        out = []
+        for d in datasets_for(s.name):
+            series = self.front[k] if d.quantity == "front" else self.height_left[k]
+            e = compare(d, self.t, series, s.column)
+            if e is not None:
+                out.append(e)
+        return out
+
+
+def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, batched: bool = True,
+                 progress: bool = False, **physics_kw) -> BatchResult:
+    """Run ``scene_fn(dr=d)`` for every ``d`` in ``drs`` to ``t_end``, batched with ``jax.vmap`` (or one
+    after the other with ``batched=False``), with a common capacity, grid and time step."""
+    drs = [float(d) for d in drs]
+    if len(drs) < 1 or min(drs) <= 0:
+        raise ValueError(f"drs: need at least one positive spacing, got {drs!r}")
+    scenes = [scene_fn(dr=d) for d in drs]
+    fine = scenes[int(np.argmin(drs))]
+    coarse = scenes[int(np.argmax(drs))]
+    n_frames, n_sub, dt = setup(fine, t_end, dt_out, cfl)
+    cap = max(s.counts()["total"] for s in scenes)
+    g = coarse.grid(t_end)
+    hi = tuple(o + g.cell * n for o, n in zip(g.origin, g.shape))
+    grid = make_grid(g.origin, hi, g.cell, fine.dr)
+    physics = physics_for(fine, **physics_kw)
+    step = make_step(physics, grid, dt)
+    states = [State(s.particles(s.h_ratio, cap), jnp.zeros(())) for s in scenes]
+    params = [Params(s.h_ratio * s.dr / fine.dr, s.nu) for s in scenes]
+
+    def frame(state, p):
+        state, info = jax.lax.scan(lambda c, _: step(c, p), state, None, length=n_sub)
+        return state, info.cg_iterations, jnp.any(info.overflow), jnp.any(info.nonfinite)
+
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    t0 = time.perf_counter()
+    if batched:
+        members = [(stack(states), stack(params))]
+        fn = jax.jit(jax.vmap(frame)).lower(*members[0]).compile()
+    else:
+        members = list(zip(states, params))
+        fn = jax.jit(frame).lower(*members[0]).compile()
+    compile_s = time.perf_counter() - t0
+    frames = [[m[0]] for m in members]
+    its = [[] for _ in members]
+    runtime = 0.0
+    for f in range(n_frames):
+        for j, (st, p) in enumerate(members):
+            t0 = time.perf_counter()
+            st, it, ovf, bad = fn(st, p)
+            it = np.asarray(it)
+            runtime += time.perf_counter() - t0
+            if np.any(np.asarray(ovf)) or np.any(np.asarray(bad)):
+                raise RuntimeError(f"frame {f}: {'capacity overflow' if np.any(np.asarray(ovf)) else 'non-finite values'} "
+                                   "in a batched run (increase the capacities or run the spacing with simulate)")
+            members[j] = (st, p)
+            frames[j].append(st)
+            its[j].append(it)
+        if progress and (f + 1) % max(1, n_frames // 10) == 0:
+            print(f"[batch] frame {f + 1}/{n_frames}  {runtime:.1f} s", flush=True)
+    # diagnostics per member (static shapes depend on each scene's spacing)
+    series = np.zeros((len(scenes), 3, n_frames + 1))
+    cg = []
+    for k, s in enumerate(scenes):
+        diag = jax.jit(lambda P, s=s: diagnostics(P, s)[:3])
+        for f in range(n_frames + 1):
+            st = frames[0][f] if batched else frames[k][f]
+            P = jax.tree_util.tree_map(lambda a: a[k], st.particles) if batched else st.particles
+            series[k, :, f] = np.asarray(diag(P))
+        cg.append(np.concatenate([np.asarray(i[k] if batched else i).ravel() for i in (its[0] if batched else its[k])]))
+    t = np.arange(n_frames + 1) * n_sub * dt
+    return BatchResult(scenes, t, series[:, 0], series[:, 1], series[:, 2], dt, runtime, compile_s, np.stack(cg),
+                       batched)

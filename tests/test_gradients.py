@@ -1,0 +1,96 @@
+"""Gradients through the rollout (float64): AD against central finite differences, for each continuous
+parameter, on a short rollout and on a single step; the soft front; vmap over spacings equals the
+separate runs."""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import FLUID, Params, State, dam_break, make_step
+from jaxsph.batch import run_spacings
+from jaxsph.calibrate import front_model, smooth_front
+from jaxsph.simulate import physics_for
+
+SMALL = dict(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01)
+BASE = (1.2, 1e-6, 0.3)  # h_ratio, nu, kernel_weight (cubic + wendland blend)
+
+
+def _fd(f, x, i, eps):
+    a, b = list(x), list(x)
+    a[i] += eps
+    b[i] -= eps
+    return (f(*a) - f(*b)) / (2 * eps)
+
+
+@pytest.fixture(scope="module")
+def model():
+    scene = dam_break(**SMALL, kernel="cubic+wendland")
+    return front_model(scene, t_end=0.06, dt_out=0.01, tol=1e-12)
+
+
+def test_rollout_gradient_matches_finite_differences(model):
+    """The soft front after 60 steps (0.06 s): d/d h_ratio, d/d nu, d/d kernel_weight within 2 % of
+    central differences (measured: 0.06 %, 2e-5 %, 3e-5 %)."""
+    assert (len(model.t) - 1) * model.n_sub == 60
+
+    def final_front(hr, nu, w):
+        f, info = model(Params(hr, nu, w))
+        return f[-1]
+
+    f = jax.jit(final_front)
+    grads = jax.jit(jax.grad(final_front, argnums=(0, 1, 2)))(*BASE)
+    _, info = model(Params(*BASE))
+    assert not bool(info["overflow"]) and bool(info["cg_converged"])
+    for i, eps in enumerate((1e-4, 1e-7, 1e-4)):
+        fd = float(_fd(f, BASE, i, eps))
+        assert abs(float(grads[i]) - fd) <= 0.02 * abs(fd), (i, float(grads[i]), fd)
+        assert fd != 0.0
+
+
+def test_single_step_gradient_matches_finite_differences():
+    """One step: the pressure-weighted mean height sum p y / sum p depends on h through the kernel,
+    the masses and the PPE solve; AD (implicit CG adjoint) against central differences within 1e-4."""
+    scene = dam_break(**SMALL, kernel="cubic+wendland")
+    physics = physics_for(scene, tol=1e-13)
+    grid = scene.grid(0.01, 1.5)
+    step = make_step(physics, grid, 5e-4)
+
+    def out(hr, nu, w):
+        P = scene.particles(hr, None, None, w)
+        s, _ = step(State(P, jnp.zeros(())), Params(hr, nu, w))
+        p, y = s.particles.p, s.particles.pos[:, 1]
+        return jnp.sum(p * y) / jnp.sum(p) + 10.0 * jnp.sum(jnp.where(s.particles.kind == FLUID, s.particles.vel[:, 0] ** 2, 0.0))
+
+    f = jax.jit(out)
+    grads = jax.jit(jax.grad(out, argnums=(0, 1, 2)))(*BASE)
+    for i, eps in enumerate((1e-5, 1e-8, 1e-5)):
+        fd = float(_fd(f, BASE, i, eps))
+        assert abs(float(grads[i]) - fd) <= 1e-4 * abs(fd) + 1e-12, (i, float(grads[i]), fd)
+
+
+def test_smooth_front_is_a_soft_maximum():
+    dr = 0.01
+    pos = jnp.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.2, 0.01], [0.5, 0.0]])
+    kind = jnp.array([FLUID, FLUID, FLUID, FLUID, 1])  # the last one is a wall: ignored
+    hard = 0.2 + dr / 2
+    soft = float(smooth_front(pos, kind, dr))
+    assert hard - 0.25 * dr <= soft <= hard + 1e-12
+    assert abs(soft - hard) < 1e-6  # two particles share the lead: the soft front is at the lead
+    g = jax.grad(lambda p: smooth_front(p, kind, dr))(pos)
+    np.testing.assert_allclose(float(jnp.sum(g[:, 0])), 1.0, rtol=1e-9)  # translation moves it one to one
+    assert float(g[4, 0]) == 0.0
+
+
+def test_vmap_over_spacings_equals_separate_runs():
+    fn = partial(dam_break, column=SMALL["column"], tank=SMALL["tank"], nu=0.0)
+    drs = [0.01, 0.0125, 0.015]
+    a = run_spacings(fn, drs, 0.05, batched=True)
+    b = run_spacings(fn, drs, 0.05, batched=False)
+    assert a.front.shape == (3, len(a.t))
+    np.testing.assert_allclose(a.front, b.front, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.height_left, b.height_left, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(a.cg_iterations, b.cg_iterations)
+    assert np.all(a.front[:, -1] > 1.2 * a.front[:, 0])  # every member collapsed
