@@ -70,11 +70,14 @@ class Sweep:
     kernels: tuple = ("cubic", "beta", "quintic", "wendland")
     t_end: float | None = None
     name: str = "full"
+    #: end time of the reference run per case (default ``t_end``): case 1 only needs the front before
+    #: the impact on the right wall (t ~ 0.27 s), and the violent phase at dr = 0.002 is the costliest
+    reference_t_end: tuple = (("koshizuka-oka", 0.3),)
 
 
 FULL = Sweep()
 QUICK = Sweep(spacings=(0.016, 0.02), reference=0.012, kernel_dr=0.02, kernels=("cubic", "wendland"),
-              t_end=0.12, name="quick")
+              t_end=0.12, name="quick", reference_t_end=())
 
 
 def code_version() -> str:
@@ -518,7 +521,9 @@ def write_report(sweep: Sweep, tables: dict, figures: list[str], runs, refs, ker
         if name in notes:
             lines += [notes[name], ""]
     lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
-    fails = [f"{c} dr={dr:g}: {r['failed']}" for (c, dr), r in runs.items() if r.get("failed")]
+    every = list(runs.items()) + [((c, sweep.reference), r) for c, r in refs.items() if r]
+    every += [((c, f"{sweep.kernel_dr:g} {k}"), r) for (c, k), r in kern.items()]
+    fails = [f"{c} dr={dr}: {r['failed']} (at t = {r['t_end']:.3f} s)" for (c, dr), r in every if r.get("failed")]
     if fails:
         lines += ["## Failed runs", ""] + [f"- {f}" for f in fails] + [""]
     text = "\n".join(lines)
@@ -535,13 +540,14 @@ def reproduce(sweep: Sweep = FULL, out: str = "experiments/results", progress=pr
     cache = os.path.join(out, "cache")
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
-    jobs = [(c, dr, "cubic") for c in CASES for dr in sweep.spacings]
-    jobs += [(c, sweep.reference, "cubic") for c in CASES if sweep.reference]
-    jobs += [(c, sweep.kernel_dr, k) for c in CASES for k in sweep.kernels
+    ref_t = dict(sweep.reference_t_end)
+    jobs = [(c, dr, "cubic", sweep.t_end) for c in CASES for dr in sweep.spacings]
+    jobs += [(c, sweep.reference, "cubic", ref_t.get(c, sweep.t_end)) for c in CASES if sweep.reference]
+    jobs += [(c, sweep.kernel_dr, k, sweep.t_end) for c in CASES for k in sweep.kernels
              if not (k == "cubic" and sweep.kernel_dr in sweep.spacings)]
     done, n_computed = {}, 0
-    for i, (c, dr, k) in enumerate(jobs):
-        r = run_cached(c, dr, k, sweep.t_end, cache)
+    for i, (c, dr, k, te) in enumerate(jobs):
+        r = run_cached(c, dr, k, te, cache)
         done[(c, dr, k)] = r
         n_computed += not r["cached"]
         err = error_of(r, MAIN_FRONT[c])
