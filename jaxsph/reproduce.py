@@ -460,6 +460,10 @@ def write_report(sweep: Sweep, tables: dict, figures: list[str], runs, refs, ker
                          "data): " + ", ".join(f"{dr:g}: {e:.2f} %" for dr, e in sorted(selfs.items()))
                          + " MRE; fitted order " + _fmt(num["orders"][case]["front (self)"]["fitted"])
                          + ", against the data: " + _fmt(num["orders"][case]["front (data)"]["fitted"]) + ".")
+        ref = refs.get(case)
+        if ref and ref.get("failed"):
+            parts.append(f"The reference run stopped at t = {ref['t_end']:.3f} s ({ref['failed']}); the "
+                         "self-convergence uses the frames before that.")
         if parts:
             lines.append(f"- {CASE_LABEL[case]}: " + " ".join(parts))
     fastest = [(c, dr, runs[(c, dr)]) for c in CASES for dr in sweep.spacings

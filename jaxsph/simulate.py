@@ -242,9 +242,16 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         info = jax.tree_util.tree_map(np.asarray, info)
         diag = np.asarray(diag)
         runtime += time.perf_counter() - t0
-        if info.overflow.any():
+        # a step that produced non-finite values before any capacity was exceeded is a blow-up, not a
+        # capacity problem (NaN positions would land in arbitrary cells and overflow them)
+        first_bad = int(np.argmax(info.nonfinite)) if info.nonfinite.any() else len(info.nonfinite)
+        first_ovf = int(np.argmax(info.overflow)) if info.overflow.any() else len(info.overflow)
+        if info.overflow.any() and first_ovf < first_bad:
             if regrows >= max_regrow:
-                error = "neighbour/cell capacity still overflowing after %d re-allocations" % regrows
+                error = (f"neighbour/cell capacity still overflowing after {regrows} re-allocations (cell_capacity="
+                         f"{grid.cell_capacity}, max_neighbours={grid.max_neighbours}) near t = {float(state.t):.4f} s, "
+                         f"max CFL {float(np.max(info.cfl)):.2f} in that frame: particles piling up, the run "
+                         "has blown up")
                 break
             grid = grid.grown(True, True)
             regrows += 1
