@@ -95,11 +95,16 @@ class FrontModel(eqx.Module):
 
 def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, checkpoint: bool = True,
                 h_ratio_max: float = 1.5, tol: float = 1e-8, **physics_kw) -> FrontModel:
-    """A differentiable front model of ``scene`` to ``t_end``.
+    """A differentiable front model of ``scene`` to ``t_end``, checkpointed per output frame of
+    ``dt_out`` (reverse mode keeps one frame's steps in memory at a time: keep frames short).
 
     The neighbour grid is sized for ``h_ratio`` up to ``h_ratio_max`` and its capacities are taken from
     a forward ``simulate`` run at the scene's own parameters, with a margin (capacities cannot grow
     inside a gradient; an overflow is flagged in the model's ``info``).
+
+    The exact gradient of a particle trajectory grows exponentially with the rollout length
+    (particle-scale chaos, free-surface switching): ``gradient_vs_length`` measures AD within 0.1 % of
+    finite differences up to ~100 steps of case 1 at dr = 0.008 and useless beyond ~400 steps.
     """
     from .simulate import physics_for, setup, simulate
 
@@ -180,9 +185,10 @@ def gradient_cost(dr: float = 0.008, n_steps: int = 1000, repeats: int = 3) -> d
             "grad": {"h_ratio": float(g.h_ratio), "nu": float(g.nu), "kernel_weight": float(g.kernel_weight)}}
 
 
-def gradient_vs_length(dr: float = 0.008, lengths=(20, 50, 100, 200, 400, 600), eps: float = 1e-3) -> list[dict]:
+def gradient_vs_length(dr: float = 0.008, frames=(2, 6, 12, 24, 45, 67), eps: float = 1e-3) -> list[dict]:
     """AD against central differences of the soft front with respect to ``h_ratio`` after rollouts of
-    increasing length (case 1): where their ratio leaves 1, the gradient stops predicting the response."""
+    increasing length (case 1, ``frames`` of 5 ms): where their ratio leaves 1, the gradient stops
+    predicting the response."""
     from .scenes import koshizuka_oka
     from .simulate import setup
 
@@ -190,8 +196,9 @@ def gradient_vs_length(dr: float = 0.008, lengths=(20, 50, 100, 200, 400, 600), 
     scene = koshizuka_oka(dr=dr)
     _, n_sub, dt = setup(scene, 0.42)
     rows = []
-    for n in lengths:
-        model = front_model(scene, n * dt, dt_out=n * dt, tol=1e-10)
+    for k in frames:
+        # checkpoints are per frame: keep frames short (memory grows with the steps in one frame)
+        model = front_model(scene, k * n_sub * dt, dt_out=n_sub * dt, tol=1e-10)
 
         def f(hr):
             return model(Params(hr, scene.nu))[0][-1]
@@ -199,7 +206,7 @@ def gradient_vs_length(dr: float = 0.008, lengths=(20, 50, 100, 200, 400, 600), 
         ad = float(jax.jit(jax.grad(f))(1.2))
         fj = jax.jit(f)
         fd = float((fj(1.2 + eps) - fj(1.2 - eps)) / (2 * eps))
-        rows.append({"steps": n, "t": n * dt, "ad": ad, "fd": fd,
+        rows.append({"steps": k * n_sub, "t": k * n_sub * dt, "ad": ad, "fd": fd,
                      "rel_diff": abs(ad - fd) / max(abs(fd), 1e-300)})
     return rows
 
@@ -225,14 +232,17 @@ def _evaluate(scene_fn, params_dict, kernel, dr, t_end):
     return out, r.runtime_s
 
 
-def calibrate(dr: float = 0.008, t_end: float = 0.3, kernel: str = "cubic+wendland", steps: int = 15,
-              lr: float = 0.03, fit: tuple = PARAM_NAMES, dataset: str = "ko1996_front_pysph",
+def calibrate(dr: float = 0.008, t_end: float = 0.1, kernel: str = "cubic+wendland", steps: int = 15,
+              lr: float = 0.2, fit: tuple = PARAM_NAMES, dataset: str = "ko1996_front_pysph",
               evaluate: bool = True, progress=print) -> dict:
     """Fit ``fit`` parameters with Adam on case 1 at ``dr`` against ``dataset``; then evaluate the
     fitted parameters on what they were not fitted to (dr = 0.004, case 2, the other digitization).
 
     Parameters are optimised in an unconstrained form (a logistic map onto ``BOUNDS``), so every
-    iterate is a valid model. Returns a dict with the history, the parameters and the evaluations.
+    iterate is a valid model. The gradient is exact (AD through the whole window), so the window must
+    be short enough for it to be informative (``gradient_vs_length``; default 0.1 s, the first ~180
+    steps at dr = 0.008); its global norm is clipped to 1, and a non-finite loss or gradient stops the
+    fit with a ``FloatingPointError``. Returns a dict with the history, the parameters and the evaluations.
     """
     import optax
 
@@ -258,7 +268,7 @@ def calibrate(dr: float = 0.008, t_end: float = 0.3, kernel: str = "cubic+wendla
 
     z = {k: jnp.asarray(math.log((init[k] - BOUNDS[k][0] + 1e-9) / (BOUNDS[k][1] - init[k] + 1e-9)))
          for k in fit}
-    opt = optax.adam(lr)
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
     state = opt.init(z)
     vg = jax.jit(jax.value_and_grad(objective, has_aux=True))
     history = []
@@ -270,13 +280,17 @@ def calibrate(dr: float = 0.008, t_end: float = 0.3, kernel: str = "cubic+wendla
         history.append(row)
         progress(f"  iter {it:3d}  loss {float(val):.5f}  " + "  ".join(f"{k} {float(vals[k]):.4f}" for k in fit)
                  + ("  OVERFLOW" if row["overflow"] else ""))
+        if not (np.isfinite(float(val)) and all(np.isfinite(float(v)) for v in g.values())):
+            raise FloatingPointError(f"calibrate: non-finite loss or gradient at iteration {it} "
+                                     f"(loss {float(val)}, parameters {row})")
         if it == steps:
             break
         upd, state = opt.update(g, state)
         z = optax.apply_updates(z, upd)
     best = min(history, key=lambda r: r["loss"])
     fitted = {k: best.get(k, init[k]) for k in PARAM_NAMES}
-    out = {"kernel": kernel, "dr": dr, "t_end": t_end, "dataset": dataset, "fit": list(fit), "history": history,
+    out = {"kernel": kernel, "dr": dr, "t_end": t_end, "dataset": dataset, "fit": list(fit),
+           "lr": lr, "history": history,
            "initial": init, "fitted": fitted, "fit_s": time.perf_counter() - t0}
     if evaluate:
         evals = []
@@ -295,10 +309,11 @@ def calibrate(dr: float = 0.008, t_end: float = 0.3, kernel: str = "cubic+wendla
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dr", type=float, default=0.008, help="spacing of the fitted run [m]")
-    p.add_argument("--t-end", type=float, default=0.3, help="end of the fitted window [s]")
+    p.add_argument("--t-end", type=float, default=0.1,
+                   help="end of the fitted window [s] (short: the exact gradient of a long rollout is chaotic)")
     p.add_argument("--kernel", default="cubic+wendland", help="kernel or blend 'a+b' whose weight is fitted")
     p.add_argument("--steps", type=int, default=15, help="Adam iterations")
-    p.add_argument("--lr", type=float, default=0.03, help="Adam learning rate (on the logit of each parameter)")
+    p.add_argument("--lr", type=float, default=0.2, help="Adam learning rate (on the logit of each parameter)")
     p.add_argument("--fit", default="h_ratio,kernel_weight", help="comma-separated parameters to fit")
     p.add_argument("--no-evaluate", action="store_true", help="skip the evaluation on held-back cases")
     p.add_argument("--out", default="experiments/results", help="directory for calibration.json")

@@ -5,8 +5,9 @@ Every case records the largest density error of the fluid off the free surface, 
 ``E = sum m (|u|^2 / 2 + g y)`` of the fluid over time, fluid mass and particle count, CG iterations and
 residuals, the time step, and whether the run stopped (with its named error). A case is *stable* when it
 reaches its end time with finite values, no lost fluid, every CG solve converged and no energy gain
-(``max E(t) <= E(0)`` up to 1 % of the potential energy released): the projection and the free-surface
-condition only remove energy, so a gain is a numerical instability.
+(``max E(t) - E(0)`` at most 0.1 % of the initial potential energy ``sum m g y`` above the tank floor):
+the projection and the free-surface condition only remove energy, so a gain is a numerical instability.
+A tank at rest must also stay at rest (displacement and velocity bounds of its own).
 """
 
 from __future__ import annotations
@@ -109,19 +110,45 @@ def run_case(case: Case, progress: bool = False) -> dict:
         problems.append(f"{rec['fluid_lost']} fluid particles lost")
     if rec["cg_unconverged_steps"]:
         problems.append(f"CG unconverged in {rec['cg_unconverged_steps']} steps")
-    if rec["energy_gain"] is not None and rec["energy_gain"] > 0.01:
-        problems.append(f"energy gain {rec['energy_gain'] * 100:.1f} % of the released potential energy")
+    if rec["energy_gain"] is not None and rec["energy_gain"] > 1e-3:
+        problems.append(f"energy gain {rec['energy_gain'] * 100:.2f} % of the initial potential energy")
+    if case.scene == "hydrostatic":
+        rest = _at_rest(r)
+        rec.update(rest)
+        if rest["max_displacement_dr"] >= 0.5:
+            problems.append(f"moved {rest['max_displacement_dr']:.2f} dr (bound 0.5)")
+        if rest["max_speed_over_sqrt_gH"] >= 1e-3:
+            problems.append(f"max speed {rest['max_speed_over_sqrt_gH']:.1e} sqrt(gH) (bound 1e-3)")
+        if rest["pressure_rms"] >= 0.01:
+            problems.append(f"pressure {rest['pressure_rms'] * 100:.2f} % RMS off rho g (H - y) (bound 1 %)")
     rec["status"] = "stable" if not problems else ("error: " if failed else "unstable: ") + "; ".join(problems)
     rec["_result"] = r
     return rec
+
+
+def _at_rest(r) -> dict:
+    """A tank at rest: largest fluid displacement [dr], speed [sqrt(g H)], pressure RMS error."""
+    from .particles import FLUID
+
+    s = r.scene
+    P = r.state.particles
+    P0 = s.particles()
+    f = np.asarray(P.kind) == FLUID
+    pos0 = np.asarray(P0.pos)
+    H = s.column[1]
+    disp = np.linalg.norm(np.asarray(P.pos) - pos0, axis=1)[f] / s.dr
+    speed = np.linalg.norm(np.asarray(P.vel), axis=1)[f] / math.sqrt(9.81 * H)
+    exact = 1000.0 * 9.81 * (H - pos0[:, 1])
+    rms = float(np.sqrt(np.mean((np.asarray(P.p)[f] - exact[f]) ** 2)) / (1000.0 * 9.81 * H))
+    return {"max_displacement_dr": float(disp.max()), "max_speed_over_sqrt_gH": float(speed.max()),
+            "pressure_rms": rms}
 
 
 def _record(r) -> dict:
     """Numbers of one ``Result``."""
     e = np.asarray(r.kinetic) + np.asarray(r.potential)
     pe0 = float(r.potential[0])
-    released = max(pe0 - float(np.min(r.potential)), 1e-300)
-    gain = float(np.max(e - e[0])) / released if len(e) > 1 and released > 1e-12 * abs(pe0) else None
+    gain = float(np.max(e - e[0])) / pe0 if len(e) > 1 and pe0 > 0 else None
     cg = r.cg_stats()
     de = r.steps.get("density_error_abs", r.steps["density_error"])
     return {
@@ -175,7 +202,7 @@ def _f(v, spec):
 
 
 def format_table(recs) -> str:
-    head = ["case", "status", "particles", "steps", "dt [s]", "run s", "max |drho|/rho0 %", "E gain %",
+    head = ["case", "status", "particles", "steps", "dt [s]", "run s", "max |drho|/rho0 %", "E gain % of PE0",
             "fluid lost", "CG median/max", "max CG residual", "max CFL"]
     rows = []
     for r in recs:
