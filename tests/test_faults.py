@@ -66,7 +66,7 @@ def test_energy_and_mass_series():
     assert r.potential[-1] < r.potential[0]
 
 
-@pytest.mark.parametrize("name", ["cfl 1.0", "coarse (5 across)", "fast gate 5 m/s", "wide shallow (aspect 0.25)"])
+@pytest.mark.parametrize("name", ["cfl 1.0", "coarse (5 across)", "slow gate 0.1 m/s", "wide shallow (aspect 0.25)"])
 def test_quick_stability_cases(name):
     case = next(c for c in QUICK_CASES if c.name == name)
     rec = run_case(case)
