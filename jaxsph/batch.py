@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .neighbours import make_grid
-from .simulate import diagnostics, physics_for, setup
+from .simulate import diagnostics, physics_for, rollout, setup
 from .step import Params, State, make_step
 
 __all__ = ["BatchResult", "run_spacings"]
@@ -83,7 +83,7 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     params = [Params(s.h_ratio * s.dr / fine.dr, s.nu) for s in scenes]
 
     def frame(state, p):
-        state, info = jax.lax.scan(lambda c, _: step(c, p), state, None, length=n_sub)
+        state, info = rollout(step, state, p, n_sub)
         return state, info.cg_iterations, jnp.any(info.overflow), jnp.any(info.nonfinite)
 
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731

@@ -16,7 +16,7 @@ What the gradient sees, deliberately:
   everywhere, and a particle that switches between ``theta`` and ``theta + d theta`` makes the loss
   jump. Over short rollouts this does not happen for small parameter changes; over long, splashing
   rollouts switches accumulate and the gradient stops predicting finite differences
-  (``experiments/calibrate.py --gradient-vs-length`` draws this);
+  (``gradient_vs_length``, run by ``experiments/calibrate.py``, draws this);
 - the front is a *soft* maximum of the fluid particles' x (``smooth_front``): the hard maximum has
   a gradient through one particle only and jumps whenever the leading particle changes; the soft
   maximum is continuous in time and in the parameters, and differs from the hard one by less than
@@ -39,6 +39,7 @@ import numpy as np
 
 from .diagnostics import DATASETS
 from .particles import FLUID
+from .simulate import rollout
 from .step import Params, State, make_step
 
 __all__ = ["smooth_front", "FrontModel", "front_model", "front_loss", "calibrate", "main"]
@@ -81,7 +82,7 @@ class FrontModel(eqx.Module):
         dr = self.scene.dr
 
         def frame(state, _):
-            state, info = jax.lax.scan(lambda s, _: step(s, params), state, None, length=self.n_sub)
+            state, info = rollout(step, state, params, self.n_sub)
             flags = (jnp.any(info.overflow), jnp.all(info.cg_converged), jnp.max(info.cg_iterations))
             return state, (smooth_front(state.particles.pos, state.particles.kind, dr), flags)
 

@@ -400,7 +400,6 @@ def _figures(sweep: Sweep, runs, refs, kern, out) -> list[str]:
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
     for ax, (case, q) in zip(axes.ravel(), panels):
         key = MAIN_FRONT[case] if q == "front" else MAIN_HEIGHT[case]
-        length = get_scene(case).length
         for dr in sweep.spacings:
             r = runs[(case, dr)]
             if key:
@@ -431,7 +430,6 @@ def _figures(sweep: Sweep, runs, refs, kern, out) -> list[str]:
         ax.set_ylabel(f"{q} MRE %")
         ax.set_title(f"{case} {q}: {what}", fontsize=8)
         ax.legend(fontsize=7)
-        del length
     save(fig, "fig_error_vs_runtime.png")
     return made
 

@@ -262,8 +262,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         if info.radius_too_large.any():
             error = "the kernel support exceeds the grid cell (h_ratio above the grid's h_ratio_max)"
             break
-        if info.nonfinite.any():
-            k = int(np.argmax(info.nonfinite))
+        if first_bad < len(info.nonfinite):
+            k = first_bad
             what = [q for bit, q in ((1, "position"), (2, "velocity"), (4, "pressure"))
                     if int(info.nonfinite_what[k]) & bit]
             error = (f"non-finite {', '.join(what)} in {int(info.n_nonfinite[k])} particle(s) at step "

@@ -84,8 +84,7 @@ def run_case(case: Case, progress: bool = False) -> dict:
     from .scenes import get_scene
     from .simulate import SimulationError, simulate
 
-    rec = {"case": case.name, "what": case.what, "scene": case.scene, **{k: v for k, v in case.scene_kw.items()},
-           **{k: v for k, v in case.sim_kw.items()}}
+    rec = {"case": case.name, "what": case.what, "scene": case.scene, **case.scene_kw, **case.sim_kw}
     kw = dict(case.sim_kw)
     if kw.get("dtype") == "float32":
         kw["dtype"] = jnp.float32
