@@ -4,6 +4,7 @@ The public API; the code lives in one module per concept (kernels, neighbours, o
 step, scenes, simulate, diagnostics, plotting, cli).
 """
 
+from . import _xla  # noqa: F401  (XLA:CPU flags; must run before jax creates its backend)
 from .diagnostics import DATASETS as DATASETS, compare as compare, errors as errors
 from .diagnostics import front as front, height_at as height_at, load_csv as load_csv
 from .kernels import KERNELS as KERNELS, Kernel as Kernel, get_kernel as get_kernel

@@ -72,6 +72,17 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     stability.add_arguments(st)
+    from . import benchmark
+
+    bm = sub.add_parser(
+        "benchmark",
+        help="time the laboratory runs, one step's phases, the speed levers and the scaling to 100k particles",
+        description="Case 1 and 2 at dr = 0.003-0.008 m to their end times, a per-step breakdown, variants as "
+                    "ratios to the default, and a wider dam break from 1,000 to 100,000 particles; writes "
+                    "benchmark.json and benchmark.md.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    benchmark.add_arguments(bm)
     return p
 
 
@@ -179,7 +190,7 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             return run(args)
-        if args.command in ("reproduce", "calibrate", "stability"):
+        if args.command in ("reproduce", "calibrate", "stability", "benchmark"):
             import importlib
 
             return importlib.import_module(f".{args.command}", "jaxsph").run_from_args(args)

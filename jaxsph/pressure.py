@@ -19,20 +19,33 @@ Boundary conditions are built in so that the operator stays symmetric positive-d
 Unknowns are stored in full ``(n,)`` vectors; rows that are not unknowns are an identity block
 decoupled from the rest (``A = diag(A_uu, I)``, right-hand side 0), so ``A`` is SPD on all of R^n
 whenever every connected group of unknowns touches the free surface.
+
+Preconditioning. Jacobi (``M^-1 = D^-1``) alone needs O(1/dr) CG iterations (about 190 for case 1 at
+dr = 0.003). The default adds a coarse correction on aggregates (``Aggregates``: square boxes of a few
+particle spacings, each unknown in the box of its own position): with the piecewise-constant
+prolongation ``Z`` (``n x n_c``), the two-level additive preconditioner is
+
+    M^-1 = D^-1 + Z A_c^-1 Z^T,    A_c = Z^T A Z,
+
+which is SPD when ``A`` is. ``A_c`` is assembled from the same pair weights as ``A`` (a 9-point
+stencil on the box grid) and inverted densely each step (``n_c`` is a few hundred).
 """
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from .operators import Pairs, gather, laplacian_weights
 from .particles import DUMMY, FLUID, WALL
 
-__all__ = ["PoissonSystem", "assemble_ppe", "solve_ppe", "pcg", "SolveInfo"]
+__all__ = ["PoissonSystem", "Aggregates", "make_aggregates", "assemble_ppe", "solve_ppe", "pcg", "SolveInfo"]
 
 
 class PoissonSystem(eqx.Module):
@@ -43,6 +56,9 @@ class PoissonSystem(eqx.Module):
         owner: ``(n,)`` the unknown that carries particle ``i``'s pressure (itself, or a dummy's wall).
         active: ``(n,)`` True for unknowns (fluid/wall particles off the free surface).
         diag: ``(n,)`` the exact diagonal of ``A`` (for the Jacobi preconditioner).
+        a_sum: ``(n,)`` row sums ``sum_j a_ij``.
+        agg: ``(n,)`` aggregate of each unknown (``n_c`` elsewhere), or None (Jacobi only).
+        coarse_inv: ``(n_c, n_c)`` ``A_c^-1`` of the coarse correction, or None.
     """
 
     idx: Int[Array, "n k"]
@@ -50,6 +66,9 @@ class PoissonSystem(eqx.Module):
     owner: Int[Array, " n"]
     active: Bool[Array, " n"]
     diag: Float[Array, " n"]
+    a_sum: Float[Array, " n"]
+    agg: Int[Array, " n"] | None = None
+    coarse_inv: Float[Array, "c c"] | None = None
 
     @property
     def wet(self) -> Bool[Array, " n"]:
@@ -61,8 +80,8 @@ class PoissonSystem(eqx.Module):
         return gather(jnp.where(self.active, u, 0.0), self.owner)
 
     def laplacian(self, p: Float[Array, " n"]) -> Float[Array, " n"]:
-        """``(L p)_i = sum_j a_ij (p_i - p_j)`` for every particle."""
-        return jnp.sum(self.a * (p[:, None] - gather(p, self.idx)), axis=1)
+        """``(L p)_i = sum_j a_ij (p_i - p_j) = (sum_j a_ij) p_i - sum_j a_ij p_j`` for every particle."""
+        return self.a_sum * p - jnp.sum(self.a * gather(p, self.idx), axis=1)
 
     def fold(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
         """``P^T q``: each dummy's entry added to its wall particle's."""
@@ -73,9 +92,84 @@ class PoissonSystem(eqx.Module):
         """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere."""
         return jnp.where(self.active, self.fold(self.laplacian(self.expand(u))), u)
 
+    def precondition(self, r: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``M^-1 r``: Jacobi ``D^-1 r``, plus ``Z A_c^-1 Z^T r`` when a coarse space is present."""
+        z = r / self.diag
+        if self.coarse_inv is None:
+            return z
+        nc = self.coarse_inv.shape[0]
+        rc = jax.ops.segment_sum(r, self.agg, num_segments=nc + 1)[:nc]
+        return z + gather(self.coarse_inv @ rc, self.agg)
+
+
+class Aggregates(eqx.Module):
+    """The boxes of the coarse space: ``shape`` squares of side ``size`` [m] from ``origin`` (static).
+
+    A position outside the boxes belongs to the nearest box (the boxes only need to cover where the
+    water can be at rest; spray above them joins the top row).
+    """
+
+    origin: tuple[float, float] = eqx.field(static=True)
+    size: float = eqx.field(static=True)
+    shape: tuple[int, int] = eqx.field(static=True)
+
+    @property
+    def count(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    def coords(self, pos: Float[Array, "n 2"]) -> Int[Array, "n 2"]:
+        """``(n, 2)`` box coordinates of each position, clamped to the grid of boxes."""
+        c = jnp.floor((pos - jnp.asarray(self.origin, pos.dtype)) / self.size).astype(jnp.int32)
+        return jnp.clip(c, 0, jnp.asarray(self.shape, jnp.int32) - 1)
+
+
+def make_aggregates(lo, hi, size: float) -> Aggregates:
+    """Boxes of side ``size`` [m] covering ``lo``..``hi``."""
+    shape = tuple(max(1, math.ceil((h - l) / size - 1e-9)) for l, h in zip(lo, hi))
+    return Aggregates((float(lo[0]), float(lo[1])), float(size), shape)
+
+
+def coarse_inverse(a, idx, owner, active, pos, boxes: Aggregates):
+    """The aggregate of each unknown and ``A_c^-1`` for ``A_c = Z^T A Z`` (see the module docstring).
+
+    ``A_c`` from the pair weights: a pair ``(q, j)`` (``q`` folded onto its unknown ``o(q)`` in box
+    ``I``) adds ``a_qj`` to ``A_c[I, I]`` unless ``o(j)`` is an unknown of the same box, and
+    ``-a_qj`` to ``A_c[I, J]`` when ``o(j)`` is an unknown of another box ``J``. Boxes are at least a
+    kernel support wide, so ``J`` is one of the 8 boxes around ``I``; a coupling further away (not
+    expected) keeps its diagonal part only, which leaves ``A_c`` SPD. Empty boxes get a unit diagonal.
+    Returns ``(agg (n,), A_c^-1 (n_c, n_c))``.
+    """
+    nx, ny = boxes.shape
+    nc = boxes.count
+    c_own = gather(boxes.coords(pos), owner)  # (n, 2) box of each particle's unknown
+    wet = gather(active, owner)  # (n,) the particle's pressure is an unknown
+    d = gather(c_own, idx) - c_own[:, None, :]  # (n, k, 2) box offset of the neighbour's unknown
+    other = gather(wet, idx)
+    near = jnp.all(jnp.abs(d) <= 1, axis=-1)
+    stencil = (d[..., 0] + 1) * 3 + (d[..., 1] + 1)  # 0..8; 4: the same box
+    same = other & near & (stencil == 4)
+    w = jnp.where(wet[:, None], a, 0.0)
+    box = jnp.where(wet, c_own[:, 0] * ny + c_own[:, 1], nc)  # nc: not an unknown's row
+    off = jnp.where(other & near & ~same, -w, 0.0)
+    bins = box[:, None] * 9 + jnp.where(near, stencil, 4)  # (n, k) into (n_c + 1) x 9 stencil slots
+    s = jax.ops.segment_sum(off.ravel(), bins.ravel(), num_segments=9 * (nc + 1)).reshape(nc + 1, 9)[:nc]
+    diag = jax.ops.segment_sum(jnp.sum(jnp.where(same, 0.0, w), axis=1), box, num_segments=nc + 1)[:nc]
+    s = s.at[:, 4].add(diag)  # (n_c, 9) stencil of every box
+    bx, by = np.divmod(np.arange(nc), ny)
+    ox, oy = np.divmod(np.arange(9), 3)
+    jx, jy = bx[:, None] + ox[None, :] - 1, by[:, None] + oy[None, :] - 1
+    cols = np.where((jx >= 0) & (jx < nx) & (jy >= 0) & (jy < ny), jx * ny + jy, nc)  # (n_c, 9)
+    ac = jnp.zeros((nc, nc + 1), a.dtype).at[np.repeat(np.arange(nc), 9), cols.ravel()].add(s.ravel())[:, :nc]
+    ac = 0.5 * (ac + ac.T)
+    ac = ac + jnp.diag(jnp.where(jnp.diag(ac) > 0, 0.0, 1.0))
+    chol = jnp.linalg.cholesky(ac)
+    inv = jax.scipy.linalg.cho_solve((chol, True), jnp.eye(nc, dtype=a.dtype))
+    agg = jnp.where(active, box, nc)  # an unknown is its own owner
+    return agg, 0.5 * (inv + inv.T)
+
 
 def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source,
-                 dry_walls: bool = False):
+                 dry_walls: bool = False, boxes: Aggregates | None = None, pos=None):
     """The PPE at the predicted positions.
 
     Args:
@@ -84,6 +178,8 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
             ``s_i = (rho0 - rho*_i) / (rho0 dt^2)``.
         dry_walls: drop couplings between boundary particles where one belongs to a dry wall (see
             ``step.Physics``); the weights stay symmetric.
+        boxes, pos: the aggregates of the coarse correction and the ``(n, 2)`` positions ``r*``
+            (``boxes=None``: Jacobi preconditioning only).
     Returns:
         ``(system, b, free_surface)``: the operator, the right-hand side ``b_i = -m_i s_i`` on unknowns
         (0 elsewhere), and the ``(n,)`` free-surface flag.
@@ -102,11 +198,15 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         a = jnp.where((boundary[:, None] & gather(dry, pairs.idx)) | (dry[:, None] & gather(boundary, pairs.idx)),
                       0.0, a)
     same = gather(owner, pairs.idx) == owner[:, None]
-    row = jnp.sum(a, axis=1) - jnp.sum(jnp.where(same, a, 0.0), axis=1)
+    a_sum = jnp.sum(a, axis=1)
+    row = a_sum - jnp.sum(jnp.where(same, a, 0.0), axis=1)
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]
     diag = jnp.where(active, diag, 1.0)
     b = jnp.where(active, -mass * source, 0.0)
-    return PoissonSystem(pairs.idx, a, owner, active, diag), b, free_surface
+    agg = inv = None
+    if boxes is not None:
+        agg, inv = coarse_inverse(a, pairs.idx, owner, active, pos, boxes)
+    return PoissonSystem(pairs.idx, a, owner, active, diag, a_sum, agg, inv), b, free_surface
 
 
 class SolveInfo(eqx.Module):
@@ -118,15 +218,15 @@ class SolveInfo(eqx.Module):
     converged: Bool[Array, ""]
 
 
-def pcg(matvec, b, x0, inv_diag, tol: float, maxiter: int):
-    """Jacobi-preconditioned conjugate gradients; stops at ``|r| <= tol |b|``.
+def pcg(matvec, b, x0, precondition, tol: float, maxiter: int):
+    """Preconditioned conjugate gradients (``precondition(r) = M^-1 r``); stops at ``|r| <= tol |b|``.
 
     Returns ``(x, iterations, |r| / |b|)``.
     """
     bnorm = jnp.linalg.norm(b)
     thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
     r = b - matvec(x0)
-    z = inv_diag * r
+    z = precondition(r)
     init = (x0, r, z, jnp.vdot(r, z), 0)
 
     def cond(c):
@@ -139,7 +239,7 @@ def pcg(matvec, b, x0, inv_diag, tol: float, maxiter: int):
         alpha = rz / jnp.vdot(d, ad)
         x = x + alpha * d
         r = r - alpha * ad
-        z = inv_diag * r
+        z = precondition(r)
         rz_new = jnp.vdot(r, z)
         return x, r, z + (rz_new / rz) * d, rz_new, k + 1
 
@@ -150,23 +250,23 @@ def pcg(matvec, b, x0, inv_diag, tol: float, maxiter: int):
 def solve_ppe(system: PoissonSystem, b, x0, tol: float = 1e-6, maxiter: int = 1000, method: str = "pcg"):
     """Solve ``A u = b`` matrix-free; returns ``(p, info)`` with ``p = P u`` for every particle.
 
-    ``method="pcg"`` (default): the Jacobi-preconditioned CG above, which reports its iteration count,
+    ``method="pcg"`` (default): the preconditioned CG above (``PoissonSystem.precondition``: Jacobi,
+    plus the coarse correction when the system has one), which reports its iteration count,
     wrapped in ``lax.custom_linear_solve(symmetric=True)`` so that gradients are taken implicitly (one
     adjoint CG solve with the same, symmetric, operator). ``method="jax"``: the same preconditioned
     problem through ``jax.scipy.sparse.linalg.cg`` (also implicitly differentiated; it does not report
     iterations, so ``iterations = -1``).
     """
-    inv_diag = 1.0 / system.diag
     x0 = jnp.where(system.active, x0, 0.0)
     if method == "pcg":
         def solve(mv, rhs):
-            x, k, res = pcg(mv, rhs, x0, inv_diag, tol, maxiter)
+            x, k, res = pcg(mv, rhs, x0, system.precondition, tol, maxiter)
             return x, (k, res)
 
         u, (k, res) = lax.custom_linear_solve(system.matvec, b, solve, symmetric=True, has_aux=True)
     elif method == "jax":
         u, _ = jax.scipy.sparse.linalg.cg(system.matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter,
-                                          M=lambda r: inv_diag * r)
+                                          M=system.precondition)
         k = jnp.asarray(-1)
         res = jnp.linalg.norm(b - system.matvec(u)) / jnp.maximum(jnp.linalg.norm(b), jnp.finfo(b.dtype).tiny)
     else:

@@ -22,6 +22,7 @@ from .diagnostics import compare, datasets_for, front, height_at
 from .kernels import Kernel
 from .neighbours import Grid
 from .particles import FLUID
+from .pressure import make_aggregates
 from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step
 
@@ -40,10 +41,32 @@ class SimulationError(RuntimeError):
         self.result = result
 
 
-def physics_for(scene: Scene, **kw) -> Physics:
-    """The static physics of a scene: viscous only if ``nu > 0``, moving walls only with a gate."""
+#: side of the coarse-correction boxes of the PPE preconditioner, in particle spacings (measured on
+#: case 1 at dr = 0.003, 0.1 s: 8 / 12 / 16 spacings give 23.1 / 22.4 / 23.5 s, CG 37 / 49 / 60)
+COARSE_BOX = 12
+#: at most this many boxes (larger tanks get larger boxes): the coarse matrix is inverted densely
+COARSE_MAX_BOXES = 512
+
+
+def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
+    """The static physics of a scene: viscous only if ``nu > 0``, moving walls only with a gate.
+
+    ``coarse``: side of the PPE's coarse-correction boxes in spacings (``pressure.Aggregates``, laid
+    over the tank up to its wall height; enlarged so that there are at most ``COARSE_MAX_BOXES``);
+    ``None``: Jacobi preconditioning only.
+    """
+    boxes = None
+    if coarse is not None:
+        if not (isinstance(coarse, int) and not isinstance(coarse, bool) and coarse >= 4):
+            raise ValueError(f"coarse: box side must be an integer >= 4 spacings (or None), got {coarse!r}")
+        m = (scene.n_dummy + 1) * scene.dr
+        lo, hi = (-m, -m), (scene.length + m, max(scene.tank[1], scene.column[1]))
+        size = coarse * scene.dr
+        while math.ceil((hi[0] - lo[0]) / size) * math.ceil((hi[1] - lo[1]) / size) > COARSE_MAX_BOXES:
+            size *= 1.1
+        boxes = make_aggregates(lo, hi, size)
     return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
-                   moving_walls=scene.gate_speed is not None, **kw)
+                   moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
 
 
 def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2):

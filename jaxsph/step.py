@@ -25,7 +25,7 @@ from .kernels import Kernel
 from .neighbours import Grid, build_neighbours
 from .operators import corrected_gradient, density, divergence, make_pairs, pressure_gradient, viscous_acceleration
 from .particles import FLUID, PAD, Particles
-from .pressure import assemble_ppe, solve_ppe
+from .pressure import Aggregates, assemble_ppe, solve_ppe
 
 __all__ = ["Physics", "Params", "State", "StepInfo", "make_step", "time_step"]
 
@@ -41,6 +41,8 @@ class Physics(eqx.Module):
         viscous: include the laminar viscous term (eq. 8).
         moving_walls: the scene has walls with prescribed motion.
         tol, maxiter: CG relative tolerance and iteration limit;  solver: ``"pcg"`` or ``"jax"``.
+        coarse: the aggregates of the two-level preconditioner (``pressure.Aggregates``); ``None``:
+            Jacobi only (``simulate.physics_for`` sets boxes of ``COARSE_BOX`` spacings over the tank).
         surface_gradient: pressure gradient on free-surface particles. ``"symmetric"`` (the paper,
             eq. 7, used everywhere). ``"corrected"``: the first-order consistent gradient
             (``operators.corrected_gradient``) on free-surface particles only. With eq. (7) and p = 0 a
@@ -72,6 +74,7 @@ class Physics(eqx.Module):
     tol: float = eqx.field(static=True, default=1e-6)
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
+    coarse: Aggregates | None = eqx.field(static=True, default=None)
     surface_gradient: str = eqx.field(static=True, default="symmetric")
     relaxation: float | None = eqx.field(static=True, default=None)
     dry_walls: bool = eqx.field(static=True, default=False)
@@ -182,7 +185,8 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         if physics.relaxation is not None:
             source = divergence(pairs, u_star, rho_star, P.mass) / dt + physics.relaxation * source
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
-                                       physics.beta, source, dry_walls=physics.dry_walls)
+                                       physics.beta, source, dry_walls=physics.dry_walls,
+                                       boxes=physics.coarse, pos=r_star)
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
         if physics.surface_gradient == "corrected":

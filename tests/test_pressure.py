@@ -1,6 +1,7 @@
 """The PPE operator: symmetric positive-definite on a scene with walls, dummies and a free surface;
 the Shao-Lo Laplacian reproduces an analytic Laplacian; CG solves it, both solvers agree."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,9 +10,10 @@ import pytest
 from jaxsph import Kernel, assemble_ppe, build_neighbours, dam_break, density, make_pairs, solve_ppe
 from jaxsph.operators import laplacian_weights
 from jaxsph.particles import DUMMY, FLUID
+from jaxsph.pressure import make_aggregates
 
 
-def _system(gate=False, dry_walls=False):
+def _system(gate=False, dry_walls=False, box=None):
     scene = dam_break(column=(0.06, 0.08), tank=(0.14, 0.1), dr=0.01,
                       gate_speed=0.5 if gate else None)
     P = scene.particles()
@@ -28,8 +30,12 @@ def _system(gate=False, dry_walls=False):
     rho = density(pairs, P.mass)
     dt = 1e-3
     src = (1000.0 - rho) / (1000.0 * dt**2)
+    boxes = None
+    if box is not None:  # coarse-correction boxes of ``box`` spacings over the tank (as physics_for)
+        m = 3 * scene.dr
+        boxes = make_aggregates((-m, -m), (scene.length + m, scene.tank[1]), box * scene.dr)
     system, b, free = assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, 1000.0, 0.98, src,
-                                   dry_walls=dry_walls)
+                                   dry_walls=dry_walls, boxes=boxes, pos=pos)
     return scene, P, system, b, free
 
 
@@ -67,6 +73,38 @@ def test_cg_solves_and_solvers_agree():
     # an iteration limit that is too small is reported, not hidden
     _, short = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=3)
     assert not bool(short.converged) and int(short.iterations) == 3
+
+
+@pytest.mark.parametrize("gate, dry_walls", [(False, False), (True, True)])
+def test_coarse_correction_is_galerkin_and_spd(gate, dry_walls):
+    """The two-level preconditioner: A_c equals Z^T A Z of the materialised operator, M^-1 is symmetric
+    positive-definite on the unknowns, and CG with it converges to the Jacobi-CG solution in fewer
+    iterations."""
+    scene, P, system, b, free = _system(gate, dry_walls, box=4)
+    n = P.capacity
+    A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T
+    active = np.asarray(system.active)
+    agg = np.asarray(system.agg)
+    nc = system.coarse_inv.shape[0]
+    assert nc >= 6 and len(set(agg[active].tolist())) >= 4  # several boxes hold unknowns
+    Z = np.zeros((n, nc))
+    Z[np.nonzero(active)[0], agg[active]] = 1.0
+    Ac = Z.T @ A @ Z
+    used = Z.sum(0) > 0
+    Ac[~used, ~used] = 1.0  # empty boxes: unit diagonal
+    inv = np.asarray(system.coarse_inv)
+    np.testing.assert_allclose(inv @ Ac, np.eye(nc), atol=1e-9)
+    M = np.asarray(jax.vmap(system.precondition)(jnp.eye(n))).T
+    assert np.abs(M - M.T).max() <= 1e-12 * np.abs(M).max()
+    Muu = M[np.ix_(active, active)]
+    assert np.linalg.eigvalsh(0.5 * (Muu + Muu.T)).min() > 0
+    p2, info2 = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000)
+    jacobi = eqx.tree_at(lambda s: (s.agg, s.coarse_inv), system, (None, None),
+                         is_leaf=lambda x: x is None)
+    p1, info1 = solve_ppe(jacobi, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000)
+    assert bool(info1.converged) and bool(info2.converged)
+    assert int(info2.iterations) < int(info1.iterations)
+    np.testing.assert_allclose(p2, p1, rtol=1e-7, atol=1e-7 * float(jnp.max(jnp.abs(p1))))
 
 
 def test_shao_lo_laplacian_of_quadratic():
