@@ -372,7 +372,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_from_args(args) -> int:
     import resource
 
+    import jax
+
     from .scenes import koshizuka_oka
+
+    jax.config.update("jax_enable_x64", True)  # float64 is the default precision, as in ``jaxsph run``
 
     if not (isinstance(args.repeats, int) and 1 <= args.repeats <= 50):
         raise ValueError(f"repeats: {args.repeats!r} outside the allowed range [1, 50]")
@@ -398,7 +402,7 @@ def run_from_args(args) -> int:
         res["levers"] = levers(scene, t_lever, repeats=1 if args.quick else args.repeats)
     if "scaling" in parts:
         print("[benchmark] scaling", flush=True)
-        widths = (0.05, 0.1) if args.quick else (0.05, 0.146, 0.4, 1.2, 2.7, 5.5)
+        widths = (0.05, 0.1, 0.2) if args.quick else (0.05, 0.146, 0.4, 1.2, 2.7, 5.5)
         res["scaling"] = scaling(widths, dr=0.01 if args.quick else 0.004, n_steps=3 if args.quick else 10,
                                  repeats=1 if args.quick else args.repeats)
     res["wall_s"] = time.perf_counter() - t0

@@ -37,6 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--ppe-source", choices=("paper", "mixed"), default="paper",
                    help="PPE right-hand side: the paper's density-invariant eq. (14), or the mixed "
                         "velocity-divergence + relaxed (0.05) density source, robust at impacts")
+    r.add_argument("--preconditioner", choices=("two-level", "jacobi"), default="two-level",
+                   help="PPE preconditioner: Jacobi plus an aggregate coarse correction, or Jacobi only")
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
     r.add_argument("--strict", action="store_true",
                    help="stop at the first CG solve that does not converge (default: report and go on)")
@@ -125,12 +127,14 @@ def run(args) -> int:
     try:
         result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet, strict=args.strict,
                           dtype=jax.numpy.float32 if args.float32 else None,
-                          relaxation=0.05 if args.ppe_source == "mixed" else None)
+                          relaxation=0.05 if args.ppe_source == "mixed" else None,
+                          **({"coarse": None} if args.preconditioner == "jacobi" else {}))
     except SimulationError as exc:
         result, failed = exc.result, str(exc)
     summary = result.summary()
     summary["precision"] = "float32" if args.float32 else "float64"
     summary["ppe_source"] = args.ppe_source
+    summary["preconditioner"] = args.preconditioner
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
     with open(os.path.join(out, "series.csv"), "w", newline="") as f:

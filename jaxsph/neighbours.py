@@ -61,9 +61,9 @@ def make_grid(lo, hi, radius: float, dr: float, cell_capacity: int | None = None
         cell_capacity = int(math.ceil(per_cell * 1.25)) + 2
     if max_neighbours is None:
         max_neighbours = int(math.ceil(math.pi * per_cell * 1.4)) + 4
-    # a hair wider than asked, so that the same radius computed in another order (``support * h``
-    # with a traced h) still fits the cell
-    cell = float(radius) * (1.0 + 1e-9)
+    # a hair wider than asked (1e-6: above float32 rounding), so that the same radius computed in another
+    # order (``support * h`` with a traced h) still fits the cell
+    cell = float(radius) * (1.0 + 1e-6)
     return Grid((float(lo[0]), float(lo[1])), cell, shape, cell_capacity, max_neighbours)
 
 
