@@ -62,10 +62,6 @@ class Physics(eqx.Module):
             the wall pressure at the water line then exceeds the fluid's and pushes the corner
             particles off the wall (seen in a hydrostatic tank). Also keeps dry walls out of the
             corrected surface gradient.
-        compression_only: the density part of the PPE source corrects compression only,
-            ``min(rho0 - rho*, 0) / (rho0 dt^2)``. Eq. (14) also asks particles with a density deficit
-            (``beta rho0 <= rho* < rho0``: the rows just below a free surface, whose kernel support is
-            cut) to be pulled together every step, a tension the surface layer cannot satisfy.
     """
 
     kernel: Kernel
@@ -82,7 +78,6 @@ class Physics(eqx.Module):
     surface_gradient: str = eqx.field(static=True, default="symmetric")
     relaxation: float | None = eqx.field(static=True, default=None)
     dry_walls: bool = eqx.field(static=True, default=False)
-    compression_only: bool = eqx.field(static=True, default=False)
 
 
 class Params(eqx.Module):
@@ -187,8 +182,6 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
         source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
-        if physics.compression_only:
-            source = jnp.minimum(source, 0.0)
         if physics.relaxation is not None:
             source = divergence(pairs, u_star, rho_star, P.mass) / dt + physics.relaxation * source
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
