@@ -305,7 +305,7 @@ def _markdown(res: dict) -> str:
     m = res["machine"]
     out = [f"# Benchmark\n\nMachine: {m['cpus']} CPU cores ({m['processor']}), {m['platform']}; jax {m['jax']}, "
            f"backend {m['backend']} ({', '.join(m['devices'])}); XLA_FLAGS `{m['xla_flags']}`. "
-           f"Wall time {res['wall_s']:.0f} s.\n"]
+           f"Wall time of the last call {res['wall_s']:.0f} s (parts: {', '.join(res.get('parts_run', []))}).\n"]
     if res.get("runs"):
         out.append(f"## Runs to the standard end times (median of {res['repeats']})\n")
         out.append("| case | dr | particles | steps | run s | compile s | ms/step | particle-steps/s | CG median/max "
@@ -382,7 +382,12 @@ def run_from_args(args) -> int:
         raise ValueError(f"repeats: {args.repeats!r} outside the allowed range [1, 50]")
     parts = set(args.only or ("runs", "breakdown", "levers", "scaling"))
     t0 = time.perf_counter()
-    res = {"machine": machine(), "repeats": args.repeats, "quick": bool(args.quick)}
+    path = os.path.join(args.out, "benchmark.json")
+    res = {}
+    if args.only and os.path.exists(path):  # a partial rerun updates its parts and keeps the others
+        with open(path) as f:
+            res = json.load(f)
+    res.update({"machine": machine(), "repeats": args.repeats, "quick": bool(args.quick)})
     print(f"[benchmark] {res['machine']['cpus']} cores, backend {res['machine']['backend']}", flush=True)
     if "runs" in parts:
         print("[benchmark] runs", flush=True)
@@ -406,9 +411,10 @@ def run_from_args(args) -> int:
         res["scaling"] = scaling(widths, dr=0.01 if args.quick else 0.004, n_steps=3 if args.quick else 10,
                                  repeats=1 if args.quick else args.repeats)
     res["wall_s"] = time.perf_counter() - t0
+    res["parts_run"] = sorted(parts)
     res["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "benchmark.json"), "w") as f:
+    with open(path, "w") as f:
         json.dump(res, f, indent=1)
     md = _markdown(res)
     with open(os.path.join(args.out, "benchmark.md"), "w") as f:

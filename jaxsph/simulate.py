@@ -276,7 +276,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
                          f"max CFL {float(np.max(info.cfl)):.2f} in that frame: particles piling up, the run "
                          "has blown up")
                 break
-            grid = grid.grown(True, True)
+            # grow only the capacity that was exceeded: each one widens every (n, k) array after it
+            grid = grid.grown(bool(info.cell_overflow.any()), bool(info.neighbour_overflow.any()))
             regrows += 1
             notes.append(f"capacity exceeded near t = {float(state.t):.4f} s: re-allocated to "
                          f"cell_capacity={grid.cell_capacity}, max_neighbours={grid.max_neighbours}; frame re-run")

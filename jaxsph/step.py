@@ -119,7 +119,8 @@ class StepInfo(eqx.Module):
     into padding);
     ``radius_too_large`` (search radius above the cell size); ``nonfinite`` (NaN/Inf in the new state),
     ``nonfinite_what`` (bits: 1 position, 2 velocity, 4 pressure) and ``n_nonfinite`` (particles);
-    ``density_error_abs = max |rho* - rho0| / rho0`` over fluid particles off the free surface.
+    ``density_error_abs = max |rho* - rho0| / rho0`` over fluid particles off the free surface;
+    ``cell_overflow`` / ``neighbour_overflow``: which capacity ``overflow`` refers to.
     """
 
     cg_iterations: Int[Array, ""]
@@ -137,6 +138,8 @@ class StepInfo(eqx.Module):
     nonfinite_what: Int[Array, ""]
     n_nonfinite: Int[Array, ""]
     density_error_abs: Float[Array, ""]
+    cell_overflow: Bool[Array, ""]
+    neighbour_overflow: Bool[Array, ""]
 
 
 def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 0.2) -> float:
@@ -211,10 +214,9 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         bad_vel = ~jnp.all(jnp.isfinite(u_new), axis=1)
         bad_p = ~jnp.isfinite(p)
         bad = bad_pos | bad_vel | bad_p
-        overflow = nb.overflow
-        outside = nb.outside
+        cell_ovf, nb_ovf, outside = nb.cell_overflow, nb.neighbour_overflow, nb.outside
         if physics.viscous:
-            overflow = overflow | nb_t.overflow
+            cell_ovf, nb_ovf = cell_ovf | nb_t.cell_overflow, nb_ovf | nb_t.neighbour_overflow
             outside = outside | nb_t.outside
         info = StepInfo(
             cg_iterations=solve.iterations,
@@ -224,7 +226,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             density_error=jnp.max(derr),
             density_error_mean=jnp.sum(jnp.abs(derr)) / jnp.maximum(jnp.sum(system.active & fl), 1),
             n_free_surface=jnp.sum(free & fl).astype(jnp.int32),
-            overflow=overflow,
+            overflow=cell_ovf | nb_ovf,
             outside=outside,
             removed=jnp.sum(gone).astype(jnp.int32),
             radius_too_large=nb.radius_too_large,
@@ -232,6 +234,8 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             nonfinite_what=(1 * jnp.any(bad_pos) + 2 * jnp.any(bad_vel) + 4 * jnp.any(bad_p)).astype(jnp.int32),
             n_nonfinite=jnp.sum(bad).astype(jnp.int32),
             density_error_abs=jnp.max(jnp.abs(derr)),
+            cell_overflow=cell_ovf,
+            neighbour_overflow=nb_ovf,
         )
         return State(new, state.t + dt), info
 
