@@ -66,7 +66,7 @@ def _front_mre(result) -> float | None:
 def _run_record(result, runtimes) -> dict:
     s = result.summary()
     steps = s["steps"]
-    n = sum(v for k, v in s["particles"].items() if k in ("fluid", "wall", "dummy"))
+    n = s["particles"]["total"]
     med = float(np.median(runtimes))
     return {
         "scene": s["scene"], "dr": s["dr"], "t_end": s["t_end"], "particles": n, "steps": steps,

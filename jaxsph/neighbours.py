@@ -103,7 +103,7 @@ def build_neighbours(pos: Float[Array, "n 2"], mask: Bool[Array, " n"], radius, 
     ``9 * cell_capacity`` candidates of a particle are read from its 3 x 3 cells, filtered by distance
     and compacted (in cell order) into ``max_neighbours`` slots.
 
-    Cost: about 7 ms for 5,900 particles on a 2-core CPU (case 1 at dr = 0.003).
+    Cost: about 8 ms for 5,900 particles on a 2-core CPU (case 1 at dr = 0.003).
     """
     n = pos.shape[0]
     nx, ny = grid.shape

@@ -94,7 +94,7 @@ class PoissonSystem(eqx.Module):
 
     def precondition(self, r: Float[Array, " n"]) -> Float[Array, " n"]:
         """``M^-1 r``: Jacobi ``D^-1 r``, plus ``Z A_c^-1 Z^T r`` when a coarse space is present."""
-        z = r / self.diag
+        z = (1.0 / self.diag) * r  # the reciprocal is loop-invariant in CG (hoisted by XLA)
         if self.coarse_inv is None:
             return z
         nc = self.coarse_inv.shape[0]
@@ -129,7 +129,7 @@ def make_aggregates(lo, hi, size: float) -> Aggregates:
     return Aggregates((float(lo[0]), float(lo[1])), float(size), shape)
 
 
-def coarse_inverse(a, idx, owner, active, pos, boxes: Aggregates):
+def coarse_inverse(system: PoissonSystem, pos, boxes: Aggregates):
     """The aggregate of each unknown and ``A_c^-1`` for ``A_c = Z^T A Z`` (see the module docstring).
 
     ``A_c`` from the pair weights: a pair ``(q, j)`` (``q`` folded onto its unknown ``o(q)`` in box
@@ -137,12 +137,12 @@ def coarse_inverse(a, idx, owner, active, pos, boxes: Aggregates):
     ``-a_qj`` to ``A_c[I, J]`` when ``o(j)`` is an unknown of another box ``J``. Boxes are at least a
     kernel support wide, so ``J`` is one of the 8 boxes around ``I``; a coupling further away (not
     expected) keeps its diagonal part only, which leaves ``A_c`` SPD. Empty boxes get a unit diagonal.
-    Returns ``(agg (n,), A_c^-1 (n_c, n_c))``.
+    ``pos``: ``(n, 2)`` positions. Returns ``(agg (n,), A_c^-1 (n_c, n_c))``.
     """
+    a, idx, active, wet = system.a, system.idx, system.active, system.wet
     nx, ny = boxes.shape
     nc = boxes.count
-    c_own = gather(boxes.coords(pos), owner)  # (n, 2) box of each particle's unknown
-    wet = gather(active, owner)  # (n,) the particle's pressure is an unknown
+    c_own = gather(boxes.coords(pos), system.owner)  # (n, 2) box of each particle's unknown
     d = gather(c_own, idx) - c_own[:, None, :]  # (n, k, 2) box offset of the neighbour's unknown
     other = gather(wet, idx)
     near = jnp.all(jnp.abs(d) <= 1, axis=-1)
@@ -203,10 +203,10 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]
     diag = jnp.where(active, diag, 1.0)
     b = jnp.where(active, -mass * source, 0.0)
-    agg = inv = None
+    system = PoissonSystem(pairs.idx, a, owner, active, diag, a_sum)
     if boxes is not None:
-        agg, inv = coarse_inverse(a, pairs.idx, owner, active, pos, boxes)
-    return PoissonSystem(pairs.idx, a, owner, active, diag, a_sum, agg, inv), b, free_surface
+        system = PoissonSystem(pairs.idx, a, owner, active, diag, a_sum, *coarse_inverse(system, pos, boxes))
+    return system, b, free_surface
 
 
 class SolveInfo(eqx.Module):
