@@ -9,6 +9,12 @@ import os
 import sys
 
 SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic")
+#: ``--ppe-source`` name -> the ``Physics`` options it sets (``step.Physics.source``)
+PPE_SOURCES = {
+    "paper": {"source": "density"},
+    "mixed": {"source": "mixed", "relaxation": 0.05},
+    "continuity": {"source": "continuity", "relaxation": 0.3},
+}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -34,9 +40,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="gate lifting speed [m/s] (default: none for dam-break, 0.86 for cruchaga)")
     r.add_argument("--nu", type=float, default=None, help="kinematic viscosity [m^2/s] (0: inviscid)")
     r.add_argument("--cfl", type=float, default=0.2, help="Courant number of the time-step rule")
-    r.add_argument("--ppe-source", choices=("paper", "mixed"), default="paper",
-                   help="PPE right-hand side: the paper's density-invariant eq. (14), or the mixed "
-                        "velocity-divergence + relaxed (0.05) density source, robust at impacts")
+    r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default="paper",
+                   help="PPE right-hand side: the paper's density-invariant eq. (14) on the summation "
+                        "density; the mixed velocity-divergence + relaxed (0.05) density source; or eq. (14) "
+                        "on the continuity density (no free-surface artefact, stable at small time steps)")
     r.add_argument("--preconditioner", choices=("two-level", "jacobi"), default="two-level",
                    help="PPE preconditioner: Jacobi plus an aggregate coarse correction, or Jacobi only")
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
@@ -127,7 +134,7 @@ def run(args) -> int:
     try:
         result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet, strict=args.strict,
                           dtype=jax.numpy.float32 if args.float32 else None,
-                          relaxation=0.05 if args.ppe_source == "mixed" else None,
+                          **PPE_SOURCES[args.ppe_source],
                           **({"coarse": None} if args.preconditioner == "jacobi" else {}))
     except SimulationError as exc:
         result, failed = exc.result, str(exc)

@@ -25,7 +25,8 @@ class Particles(eqx.Module):
     Attributes:
         pos: ``(n, 2)`` positions [m].
         vel: ``(n, 2)`` velocities [m/s].
-        rho: ``(n,)`` density [kg/m^3] (summation density at the last predicted positions).
+        rho: ``(n,)`` density [kg/m^3]: the summation density at the last predicted positions, or with
+            the ``"continuity"`` PPE source the continuity density (``step.Physics.source``).
         p: ``(n,)`` pressure [Pa].
         mass: ``(n,)`` mass [kg per m of depth], eq. (9).
         kind: ``(n,)`` one of FLUID, WALL, DUMMY, PAD.

@@ -38,6 +38,10 @@ class Case:
     what: str = ""
 
 
+#: the continuity-density PPE source (``--ppe-source continuity``)
+CONTINUITY = {"source": "continuity", "relaxation": 0.3}
+
+
 def _cases(quick: bool) -> list[Case]:
     dr = 0.02 if quick else 0.008
     t1 = 0.15 if quick else 0.42
@@ -47,9 +51,14 @@ def _cases(quick: bool) -> list[Case]:
         Case("hydrostatic corrected", "hydrostatic",
              {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}, 0.3 if quick else 2.0,
              {"surface_gradient": "corrected", "dry_walls": True}, what="tank at rest, corrected surface gradient"),
+        Case("hydrostatic continuity", "hydrostatic",
+             {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}, 0.3 if quick else 2.0,
+             CONTINUITY, what="tank at rest, PPE source on the continuity density"),
     ]
     for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.35, 0.5)):
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
+    c.append(Case("cfl 0.05 continuity", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 0.05, **CONTINUITY},
+                  what="small time step, PPE source on the continuity density"))
     c.append(Case("cfl 1.0", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 1.0}, what="above the enforced limit"))
     for nu in ((1e-6, 1e-1) if quick else (1e-6, 1e-4, 1e-2, 1e-1)):
         c.append(Case(f"nu {nu:g}", "koshizuka-oka", {"dr": dr, "nu": nu}, t1,

@@ -27,7 +27,10 @@ from .operators import corrected_gradient, density, divergence, make_pairs, pres
 from .particles import FLUID, PAD, Particles
 from .pressure import Aggregates, assemble_ppe, solve_ppe
 
-__all__ = ["Physics", "Params", "State", "StepInfo", "make_step", "time_step"]
+#: the PPE source terms (``Physics.source``)
+SOURCES = ("density", "mixed", "continuity")
+
+__all__ = ["SOURCES", "Physics", "Params", "State", "StepInfo", "make_step", "time_step"]
 
 
 class Physics(eqx.Module):
@@ -49,13 +52,25 @@ class Physics(eqx.Module):
             surface particle of a flat surface at rest gets about half the pressure support that balances
             gravity (cubic spline, h = 1.2 dr), so the surface row sinks into the one below;
             the corrected gradient balances it exactly for a linear pressure.
-        relaxation: ``None`` (the paper): the PPE source is eq. (14), ``(rho0 - rho*) / (rho0 dt^2)``.
-            A number ``alpha``: the mixed source ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``
-            (velocity divergence plus a relaxed density-invariant correction, as in Asai et al. 2012).
-            Eq. (14) asks the projection to undo all of the accumulated density error in one step, so
-            its velocity kick grows like ``1/dt``; measured on case 1 at dr = 0.003 the paper's source
-            reaches a CFL number of 19 at the impact on the right wall and throws 10 particles out, the
-            mixed source (alpha = 0.05) stays below 0.33 and throws out one.
+        source: the PPE source term.
+            ``"density"`` (the paper, eq. 14): ``(rho0 - rho*) / (rho0 dt^2)`` with the summation density
+            ``rho*``. Near a free surface ``rho*`` is low because the kernel support is cut off, not
+            because the fluid expanded: the second row below a flat surface at rest has
+            ``rho* = 0.9967 rho0`` (cubic spline, h = 1.2 dr), which eq. (14) turns into a pressure
+            deficit growing like ``1/dt^2`` (-730 Pa on the first step of a 0.4 m tank at dr = 0.01,
+            where rho g dr = 98 Pa). So eq. (14) is stiff at small time steps: case 1 at CFL 0.05 blows up.
+            ``"mixed"``: ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)`` (velocity divergence plus a
+            relaxed density-invariant correction, as in Asai et al. 2012), ``alpha = relaxation``.
+            ``"continuity"``: eq. (14) with the density integrated by the continuity equation,
+            ``d rho / dt = -rho div u``, instead of the summation density: ``rho_c`` is carried in
+            ``Particles.rho`` (``rho0`` at the start and on the free surface), the source is
+            ``(rho0 - rho_c (1 - dt div u*)) / (rho0 dt^2)`` and after the correction
+            ``rho_c <- rho_c (1 - dt div u_{t+1})``. A truncated support does not change ``div u``, so
+            the surface artefact is gone while the accumulated compression is still removed; with
+            ``relaxation = alpha`` the compression of the summation density, ``min(rho0 - rho*, 0)``,
+            is added to the numerator with weight ``alpha`` (keeps particles from clumping).
+        relaxation: ``alpha`` of the ``"mixed"`` and ``"continuity"`` sources (``None``: 0 for
+            ``"continuity"``; required for ``"mixed"``).
         dry_walls: drop the PPE couplings between wall/dummy particles of which one belongs to a dry
             wall (its wall particle is on the free surface). With them, the dry wall above the water
             line acts as a p = 0 boundary for the wet wall below it, which the fluid does not have:
@@ -76,6 +91,7 @@ class Physics(eqx.Module):
     solver: str = eqx.field(static=True, default="pcg")
     coarse: Aggregates | None = eqx.field(static=True, default=None)
     surface_gradient: str = eqx.field(static=True, default="symmetric")
+    source: str = eqx.field(static=True, default="density")
     relaxation: float | None = eqx.field(static=True, default=None)
     dry_walls: bool = eqx.field(static=True, default=False)
 
@@ -157,6 +173,15 @@ def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 
 def make_step(physics: Physics, grid: Grid, dt: float):
     """The pure step function ``step(state, params) -> (state, info)`` for a fixed ``dt`` [s]."""
 
+    if physics.source not in SOURCES:
+        raise ValueError(f"source: {physics.source!r} is not one of {SOURCES}")
+    if physics.source == "mixed" and physics.relaxation is None:
+        raise ValueError("relaxation: the 'mixed' PPE source needs a relaxation factor alpha > 0")
+    if physics.relaxation is not None and not 0.0 <= physics.relaxation <= 1.0:
+        raise ValueError(f"relaxation: {physics.relaxation!r} outside the allowed range [0, 1]")
+    if physics.relaxation is not None and physics.source == "density":
+        raise ValueError("relaxation: only the 'mixed' and 'continuity' PPE sources take a relaxation factor")
+
     def step(state: State, params: Params):
         P = state.particles
         kernel = physics.kernel
@@ -184,9 +209,14 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         nb = build_neighbours(r_star, mask, radius, grid)
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
-        source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
-        if physics.relaxation is not None:
-            source = divergence(pairs, u_star, rho_star, P.mass) / dt + physics.relaxation * source
+        alpha = physics.relaxation or 0.0
+        if physics.source == "continuity":
+            rho_c = P.rho * (1.0 - dt * divergence(pairs, u_star, rho_star, P.mass))
+            source = (physics.rho0 - rho_c + alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
+        else:
+            source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
+            if physics.source == "mixed":
+                source = divergence(pairs, u_star, rho_star, P.mass) / dt + alpha * source
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
                                        physics.beta, source, dry_walls=physics.dry_walls,
                                        boxes=physics.coarse, pos=r_star)
@@ -197,6 +227,10 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / rho_star[:, None]
             grad_p = jnp.where(free[:, None], corrected, grad_p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
+        rho_new = rho_star
+        if physics.source == "continuity":
+            rho_new = P.rho * (1.0 - dt * divergence(pairs, u_new, rho_star, P.mass))
+            rho_new = jnp.where(free | ~mask, physics.rho0, rho_new)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
 
         # a fluid particle thrown out of the neighbour grid (spray over the open top) is taken out of
@@ -207,7 +241,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         kind_new = jnp.where(gone, PAD, P.kind)
         u_new = jnp.where(gone[:, None], 0.0, u_new)
         new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p, q.kind), P,
-                          (pos_new, u_new, rho_star, p, kind_new))
+                          (pos_new, u_new, rho_new, p, kind_new))
         speed = jnp.where(fl, jnp.linalg.norm(u_new, axis=1), 0.0)
         derr = jnp.where(system.active & fl, (rho_star - physics.rho0) / physics.rho0, 0.0)
         bad_pos = ~jnp.all(jnp.isfinite(pos_new), axis=1)

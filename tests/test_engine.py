@@ -114,7 +114,7 @@ def test_mixed_source_case1_is_bounded():
     """The mixed PPE source keeps case 1 through the impact with a bounded CFL number and the front
     error of the paper's source (dr = 0.008, t = 0.3 s)."""
     scene = koshizuka_oka(dr=0.008)
-    r = simulate(scene, t_end=0.3, progress=False, relaxation=0.05)
+    r = simulate(scene, t_end=0.3, progress=False, source="mixed", relaxation=0.05)
     e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
     assert e["mre"] <= 12.0
     assert float(np.max(r.steps["cfl"])) < 0.5
@@ -149,3 +149,35 @@ def test_hydrostatic_free_surface_away_from_walls_with_corrected_surface_gradien
     assert disp.max() < 0.25
     exact = RHO * G * (scene.column[1] - pos0[:, 1])
     assert np.sqrt(np.mean((p[middle] - exact[middle]) ** 2)) / (RHO * G * scene.column[1]) < 0.03
+
+
+@pytest.mark.parametrize("source", ["density", "continuity"])
+def test_first_step_pressure_and_the_time_step(source):
+    """One step from rest in a 0.2 x 0.4 m tank (dr = 0.01) at dt and dt / 4. With the paper's source the
+    cut-off kernel support below the free surface reads as expansion, a source ~ 1/dt^2: the pressure
+    deficit grows as dt shrinks (measured: 29 % and 261 % RMS of rho g H). The continuity density sees
+    no such artefact: its first pressure, ``div(grad p / rho) = rho0 div u* / dt`` with ``u* = g dt``,
+    does not depend on dt (measured: changes by 1.2e-4 rho g H RMS). It is 15 % RMS off the hydrostatic
+    profile (the discrete divergence of ``u*`` and the Shao-Lo Laplacian are not exactly adjoint);
+    the accumulated continuity density corrects that within a few steps (1.7 % at t = 0.05 s)."""
+    from jaxsph.simulate import setup
+
+    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01, nu=0.0)
+    physics = physics_for(scene, source=source)
+    _, _, dt = setup(scene, 1.0, 0.05)
+    P = scene.particles()
+    f = np.asarray(P.kind) == FLUID
+    y = np.asarray(P.pos)[:, 1]
+    exact = RHO * G * (scene.column[1] - 0.5 * scene.dr - y)  # zero on the surface particles' centres
+    p = []
+    for d in (dt, dt / 4):
+        state, info = jax.jit(make_step(physics, scene.grid(1.0), d))(State(P, jnp.zeros(())), Params(1.2, 0.0))
+        assert bool(info.cg_converged)
+        p.append(np.asarray(state.particles.p)[f])
+    scale = RHO * G * scene.column[1]
+    rms = [np.sqrt(np.mean((q - exact[f]) ** 2)) / scale for q in p]
+    change = np.sqrt(np.mean((p[1] - p[0]) ** 2)) / scale
+    if source == "density":
+        assert rms[0] > 0.2 and rms[1] > 2 * rms[0]
+    else:
+        assert change < 1e-3 and max(rms) < 0.2
