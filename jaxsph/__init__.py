@@ -19,6 +19,6 @@ from .scenes import get_scene as get_scene, hydrostatic as hydrostatic, koshizuk
 from .simulate import Result as Result, SimulationError as SimulationError, rollout as rollout
 from .simulate import simulate as simulate
 from .step import Params as Params, Physics as Physics, State as State, StepInfo as StepInfo
-from .step import make_step as make_step, time_step as time_step
+from .step import make_step as make_step, time_step as time_step, with_neighbours as with_neighbours
 
 __version__ = "0.1.0"

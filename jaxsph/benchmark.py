@@ -167,8 +167,8 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     out["cg_iterations"] = int(info.iterations)
     out["cg_iterations_cold"] = int(info_cold.iterations)
     out["cg_ms_per_iteration"] = out["cg_ms"] / max(1, int(info.iterations))
-    # the step does one more neighbour search and pair pass at r_t when the scene is viscous
-    searches = 2 if physics.viscous else 1
+    # a viscous step without a carried list (``State.neighbours``) searches once more, at r_t
+    searches = 2 if physics.viscous and state.neighbours is None else 1
     parts = searches * (out["neighbours_ms"] + out["pairs_density_ms"]) + out["ppe_assembly_ms"] \
         - out["pairs_density_ms"] + out["cg_ms"]
     out["rest_ms"] = out["step_ms"] - parts
@@ -187,6 +187,7 @@ LEVERS = (
     ("cfl 0.35 (larger step)", {"cfl": 0.35}),
     ("float32", {"dtype": "float32"}),
     ("one step per compiled call (host round trip every step)", {"dt_out": "dt"}),
+    ("two neighbour searches per step (no carried list)", {"carry_neighbours": False}),
 )
 
 
@@ -257,7 +258,7 @@ def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 10,
 
     from .scenes import dam_break
     from .simulate import physics_for, rollout, setup
-    from .step import Params, State, make_step
+    from .step import Params, State, make_step, with_neighbours
 
     rows = []
     for w in widths:
@@ -265,8 +266,9 @@ def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 10,
         params = Params(scene.h_ratio, scene.nu)
         physics = physics_for(scene)
         _, _, dt = setup(scene, 0.42)
-        state = State(scene.particles(params.h_ratio), jax.numpy.zeros(()))
-        step = make_step(physics, scene.grid(0.1), dt)
+        grid = scene.grid(0.1)
+        state = with_neighbours(State(scene.particles(params.h_ratio), jax.numpy.zeros(())), physics, grid, params)
+        step = make_step(physics, grid, dt)
         t0 = time.perf_counter()
         frame = jax.jit(lambda s, p: rollout(step, s, p, n_steps)).lower(state, params).compile()
         compile_s = time.perf_counter() - t0

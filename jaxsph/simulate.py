@@ -24,7 +24,7 @@ from .neighbours import Grid
 from .particles import FLUID
 from .pressure import make_aggregates
 from .scenes import Scene
-from .step import Params, Physics, State, make_step, n_substeps, time_step
+from .step import Params, Physics, State, make_step, n_substeps, time_step, with_neighbours
 
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "SERIES"]
 
@@ -202,7 +202,8 @@ def _progress(msg):
 def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None = None,
              dt_out: float = 0.005, cfl: float = 0.2, capacity: int | None = None,
              grid: Grid | None = None, snapshot_times=None, progress: bool = True,
-             max_regrow: int = 8, dtype=None, strict: bool = False, **physics_kw) -> Result:
+             max_regrow: int = 8, dtype=None, strict: bool = False, carry_neighbours: bool = True,
+             **physics_kw) -> Result:
     """Run ``scene`` to ``t_end`` (default: the scene's) and return a ``Result``.
 
     Args:
@@ -214,6 +215,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         snapshot_times: times [s] at which to keep the particles (default: 4 evenly spaced).
         strict: stop with ``SimulationError`` at the first frame in which a CG solve did not converge
             (default: carry on, count the unconverged steps in ``notes`` and ``steps.csv``).
+        carry_neighbours: a viscous step reuses the previous step's neighbour list for its viscous
+            term (``State.neighbours``: one search per step instead of two; the same results).
         physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta``, ``relaxation``, ``surface_gradient``
             ... of ``Physics``.
     Raises:
@@ -236,6 +239,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     grid = grid or scene.grid(t_end)
     state = State(scene.particles(params.h_ratio, capacity, dtype, params.kernel_weight),
                   jnp.zeros((), dtype or float))
+    if carry_neighbours:
+        state = with_neighbours(state, physics, grid, params)  # one neighbour search per step
     if snapshot_times is None:
         snapshot_times = [t_end * k / 3 for k in range(4)]
     snap_frames = {min(n_frames, round(ts / (t_end / n_frames))) for ts in snapshot_times}
@@ -278,6 +283,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
                 break
             # grow only the capacity that was exceeded: each one widens every (n, k) array after it
             grid = grid.grown(bool(info.cell_overflow.any()), bool(info.neighbour_overflow.any()))
+            if carry_neighbours:
+                state = with_neighbours(state, physics, grid, params)
             regrows += 1
             notes.append(f"capacity exceeded near t = {float(state.t):.4f} s: re-allocated to "
                          f"cell_capacity={grid.cell_capacity}, max_neighbours={grid.max_neighbours}; frame re-run")

@@ -10,7 +10,8 @@ One step, eqs. (11)-(16) of the paper:
 
 Walls and dummies keep their velocity; a moving wall (a gate) is advanced by it. What a scene does not
 need is not traced: no viscosity means no viscous term (and no neighbour search at ``r_t``), no gate
-means no moving-wall update.
+means no moving-wall update. A viscous step can take its ``r_t`` neighbours from the list the previous
+step built at ``r*`` (``State.neighbours``, started by ``with_neighbours``): one search per step.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
-from .neighbours import Grid, build_neighbours
+from .neighbours import Grid, Neighbours, build_neighbours
 from .operators import corrected_gradient, density, divergence, make_pairs, pressure_gradient, viscous_acceleration
 from .particles import FLUID, PAD, Particles
 from .pressure import Aggregates, assemble_ppe, solve_ppe
@@ -30,7 +31,7 @@ from .pressure import Aggregates, assemble_ppe, solve_ppe
 #: the PPE source terms (``Physics.source``)
 SOURCES = ("density", "mixed", "continuity")
 
-__all__ = ["SOURCES", "Physics", "Params", "State", "StepInfo", "make_step", "time_step"]
+__all__ = ["SOURCES", "Physics", "Params", "State", "StepInfo", "make_step", "time_step", "with_neighbours"]
 
 
 class Physics(eqx.Module):
@@ -117,10 +118,18 @@ class Params(eqx.Module):
 
 
 class State(eqx.Module):
-    """Simulation state: the particles and the time ``t`` [s]."""
+    """Simulation state: the particles, the time ``t`` [s] and, optionally, a carried neighbour list.
+
+    ``neighbours``: ``None``, or the list built at the previous step's predicted positions ``r*``
+    (``with_neighbours`` starts it). A viscous step then evaluates its viscous term at ``r_t`` on that
+    list instead of searching again: ``r_t - r*_{t-1} = -(grad p / rho + nu lap u) dt^2 / 2`` is
+    O(dt^2), about 1e-4 dr in case 1, so only pairs at the very edge of the support, where W and W'
+    vanish, can differ. The step returns the list it built at ``r*`` for the next step.
+    """
 
     particles: Particles
     t: Float[Array, ""]
+    neighbours: Neighbours | None = None
 
 
 class StepInfo(eqx.Module):
@@ -170,6 +179,28 @@ def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 
     return dt
 
 
+def _kernel_and_h(physics: Physics, params: Params):
+    """The kernel (a blend with the traced weight), ``h = h_ratio dr`` and the support radius."""
+    kernel = physics.kernel
+    if kernel.is_blend:
+        kernel = eqx.tree_at(lambda k: k.weight, kernel, params.kernel_weight)
+    h = params.h_ratio * physics.dr
+    return kernel, h, kernel.support * h
+
+
+@eqx.filter_jit
+def with_neighbours(state: State, physics: Physics, grid: Grid, params: Params) -> State:
+    """``state`` with a neighbour list at its positions, to be carried from step to step (see ``State``).
+
+    Only a viscous step uses it (it searches at ``r_t`` for the viscous term); for an inviscid scene the
+    state is returned without a list. Call it again after the grid's capacities change.
+    """
+    if not physics.viscous:
+        return State(state.particles, state.t)
+    P = state.particles
+    return State(P, state.t, build_neighbours(P.pos, P.mask, _kernel_and_h(physics, params)[2], grid))
+
+
 def make_step(physics: Physics, grid: Grid, dt: float):
     """The pure step function ``step(state, params) -> (state, info)`` for a fixed ``dt`` [s]."""
 
@@ -184,19 +215,16 @@ def make_step(physics: Physics, grid: Grid, dt: float):
 
     def step(state: State, params: Params):
         P = state.particles
-        kernel = physics.kernel
-        if kernel.is_blend:
-            kernel = eqx.tree_at(lambda k: k.weight, kernel, params.kernel_weight)
+        kernel, h, radius = _kernel_and_h(physics, params)
         gvec = jnp.array([0.0, -physics.g], P.pos.dtype)
-        h = params.h_ratio * physics.dr
-        radius = kernel.support * h
+        carried = physics.viscous and state.neighbours is not None
         fl = P.kind == FLUID
         fluid = fl[:, None]
         mask = P.mask
 
         accel = gvec
         if physics.viscous:
-            nb_t = build_neighbours(P.pos, mask, radius, grid)
+            nb_t = state.neighbours if carried else build_neighbours(P.pos, mask, radius, grid)
             pairs_t = make_pairs(P.pos, nb_t, kernel, h)
             rho_t = density(pairs_t, P.mass)
             accel = accel + viscous_acceleration(pairs_t, P.vel, rho_t, P.mass, params.nu)
@@ -249,7 +277,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         bad_p = ~jnp.isfinite(p)
         bad = bad_pos | bad_vel | bad_p
         cell_ovf, nb_ovf, outside = nb.cell_overflow, nb.neighbour_overflow, nb.outside
-        if physics.viscous:
+        if physics.viscous and not carried:  # a carried list was checked when it was built
             cell_ovf, nb_ovf = cell_ovf | nb_t.cell_overflow, nb_ovf | nb_t.neighbour_overflow
             outside = outside | nb_t.outside
         info = StepInfo(
@@ -271,7 +299,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             cell_overflow=cell_ovf,
             neighbour_overflow=nb_ovf,
         )
-        return State(new, state.t + dt), info
+        return State(new, state.t + dt, nb if carried else None), info
 
     return step
 

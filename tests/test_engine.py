@@ -181,3 +181,24 @@ def test_first_step_pressure_and_the_time_step(source):
         assert rms[0] > 0.2 and rms[1] > 2 * rms[0]
     else:
         assert change < 1e-3 and max(rms) < 0.2
+
+
+def test_carried_neighbour_list_gives_the_same_run():
+    """A viscous step that takes its r_t neighbours from the list built at the previous r* (one search
+    per step) follows the run that searches twice: the lists can differ only by pairs at the edge of the
+    support, moved O(dt^2) (measured: positions equal to 1e-15 m after 60 steps)."""
+    from jaxsph import with_neighbours
+    from jaxsph.simulate import rollout, setup
+
+    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=1e-6)
+    physics, grid, params = physics_for(scene), scene.grid(0.1), Params(1.2, 1e-6)
+    _, _, dt = setup(scene, 0.1)
+    step = make_step(physics, grid, dt)
+    s0 = State(scene.particles(), jnp.zeros(()))
+    run = jax.jit(lambda s: rollout(step, s, params, 60))
+    plain, _ = run(s0)
+    carried, info = run(with_neighbours(s0, physics, grid, params))
+    assert plain.neighbours is None and carried.neighbours is not None
+    assert not bool(np.any(info.overflow))
+    np.testing.assert_allclose(np.asarray(carried.particles.pos), np.asarray(plain.particles.pos), rtol=0, atol=1e-12)
+    assert float(jnp.max(jnp.abs(carried.particles.pos - s0.particles.pos))) > 1e-3  # it did move
