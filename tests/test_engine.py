@@ -186,7 +186,7 @@ def test_first_step_pressure_and_the_time_step(source):
 def test_carried_neighbour_list_gives_the_same_run():
     """A viscous step that takes its r_t neighbours from the list built at the previous r* (one search
     per step) follows the run that searches twice: the lists can differ only by pairs at the edge of the
-    support, moved O(dt^2) (measured: positions equal to 1e-15 m after 60 steps)."""
+    support, moved O(dt^2) (measured: identical positions after 60 steps)."""
     from jaxsph import with_neighbours
     from jaxsph.simulate import rollout, setup
 
