@@ -26,7 +26,7 @@ import numpy as np
 
 from .neighbours import make_grid
 from .simulate import diagnostics, physics_for, rollout, setup
-from .step import Params, State, make_step
+from .step import Params, State, make_step, with_neighbours
 
 __all__ = ["BatchResult", "run_spacings"]
 
@@ -79,8 +79,9 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     grid = make_grid(g.origin, hi, g.cell, fine.dr)
     physics = physics_for(fine, **physics_kw)
     step = make_step(physics, grid, dt)
-    states = [State(s.particles(s.h_ratio, cap), jnp.zeros(())) for s in scenes]
     params = [Params(s.h_ratio * s.dr / fine.dr, s.nu) for s in scenes]
+    states = [with_neighbours(State(s.particles(s.h_ratio, cap), jnp.zeros(())), physics, grid, p)
+              for s, p in zip(scenes, params)]
 
     def frame(state, p):
         state, info = rollout(step, state, p, n_sub)
@@ -95,7 +96,7 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
         members = list(zip(states, params))
         fn = jax.jit(frame).lower(*members[0]).compile()
     compile_s = time.perf_counter() - t0
-    frames = [[m[0]] for m in members]
+    frames = [[m[0].particles] for m in members]  # the particles of every frame (not the lists)
     its = [[] for _ in members]
     runtime = 0.0
     for f in range(n_frames):
@@ -108,7 +109,7 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
                 raise RuntimeError(f"frame {f}: {'capacity overflow' if np.any(np.asarray(ovf)) else 'non-finite values'} "
                                    "in a batched run (increase the capacities or run the spacing with simulate)")
             members[j] = (st, p)
-            frames[j].append(st)
+            frames[j].append(st.particles)
             its[j].append(it)
         if progress and (f + 1) % max(1, n_frames // 10) == 0:
             print(f"[batch] frame {f + 1}/{n_frames}  {runtime:.1f} s", flush=True)
@@ -118,8 +119,8 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     for k, s in enumerate(scenes):
         diag = jax.jit(lambda P, s=s: diagnostics(P, s)[:3])
         for f in range(n_frames + 1):
-            st = frames[0][f] if batched else frames[k][f]
-            P = jax.tree_util.tree_map(lambda a: a[k], st.particles) if batched else st.particles
+            P = frames[0][f] if batched else frames[k][f]
+            P = jax.tree_util.tree_map(lambda a: a[k], P) if batched else P
             series[k, :, f] = np.asarray(diag(P))
         cg.append(np.concatenate([np.asarray(i[k] if batched else i).ravel() for i in (its[0] if batched else its[k])]))
     t = np.arange(n_frames + 1) * n_sub * dt

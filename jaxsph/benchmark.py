@@ -167,12 +167,15 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     out["cg_iterations"] = int(info.iterations)
     out["cg_iterations_cold"] = int(info_cold.iterations)
     out["cg_ms_per_iteration"] = out["cg_ms"] / max(1, int(info.iterations))
-    # a viscous step without a carried list (``State.neighbours``) searches once more, at r_t
+    # a viscous step also makes pairs and density at r_t; it searches there too unless it carries the
+    # list of the previous step (``State.neighbours``)
     searches = 2 if physics.viscous and state.neighbours is None else 1
-    parts = searches * (out["neighbours_ms"] + out["pairs_density_ms"]) + out["ppe_assembly_ms"] \
+    pair_passes = 2 if physics.viscous else 1
+    parts = searches * out["neighbours_ms"] + pair_passes * out["pairs_density_ms"] + out["ppe_assembly_ms"] \
         - out["pairs_density_ms"] + out["cg_ms"]
     out["rest_ms"] = out["step_ms"] - parts
     out["neighbour_searches_per_step"] = searches
+    out["pair_passes_per_step"] = pair_passes
     out["particles"] = int(np.sum(np.asarray(P.mask)))
     out["t_state"] = t_state
     out["scene"], out["dr"] = scene.name, scene.dr
@@ -326,7 +329,7 @@ def _markdown(res: dict) -> str:
         out.append("| phase | ms |\n|---|---|")
         for k in ("neighbours", "pairs_density", "ppe_assembly", "cg", "rest", "step"):
             label = {"neighbours": f"neighbour search (x{b['neighbour_searches_per_step']} per step)",
-                     "pairs_density": f"pair geometry + density (x{b['neighbour_searches_per_step']})",
+                     "pairs_density": f"pair geometry + density (x{b.get('pair_passes_per_step', 1)})",
                      "ppe_assembly": "PPE assembly incl. pairs, density and the coarse inverse",
                      "cg": f"CG: {b['cg_iterations']} iterations x {b['cg_ms_per_iteration']:.3f} ms "
                            f"(cold start: {b['cg_iterations_cold']})",

@@ -40,7 +40,7 @@ import numpy as np
 from .diagnostics import DATASETS
 from .particles import FLUID
 from .simulate import rollout
-from .step import Params, State, make_step
+from .step import Params, State, make_step, with_neighbours
 
 __all__ = ["smooth_front", "FrontModel", "front_model", "front_loss", "calibrate", "main"]
 
@@ -78,7 +78,7 @@ class FrontModel(eqx.Module):
         (all solves), ``max_cg_iterations``."""
         step = make_step(self.physics, self.grid, self.dt)
         P0 = self.scene.particles(params.h_ratio, self.capacity, None, params.kernel_weight)
-        state = State(P0, jnp.zeros(()))
+        state = with_neighbours(State(P0, jnp.zeros(())), self.physics, self.grid, params)
         dr = self.scene.dr
 
         def frame(state, _):

@@ -43,7 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default="paper",
                    help="PPE right-hand side: the paper's density-invariant eq. (14) on the summation "
                         "density; the mixed velocity-divergence + relaxed (0.05) density source; or eq. (14) "
-                        "on the continuity density (no free-surface artefact, stable at small time steps)")
+                        "on the continuity density plus 0.3 of the summation density's compression (no "
+                        "free-surface artefact, stable at small time steps)")
     r.add_argument("--preconditioner", choices=("two-level", "jacobi"), default="two-level",
                    help="PPE preconditioner: Jacobi plus an aggregate coarse correction, or Jacobi only")
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")

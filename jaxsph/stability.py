@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .cli import PPE_SOURCES
+
 __all__ = ["Case", "CASES", "QUICK_CASES", "run_case", "run_suite", "main"]
 
 
@@ -39,7 +41,7 @@ class Case:
 
 
 #: the continuity-density PPE source (``--ppe-source continuity``)
-CONTINUITY = {"source": "continuity", "relaxation": 0.3}
+CONTINUITY = PPE_SOURCES["continuity"]
 
 
 def _cases(quick: bool) -> list[Case]:

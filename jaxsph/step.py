@@ -24,8 +24,9 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import Grid, Neighbours, build_neighbours
-from .operators import corrected_gradient, density, divergence, make_pairs, pressure_gradient, viscous_acceleration
-from .particles import FLUID, PAD, Particles
+from .operators import (corrected_gradient, density, divergence, gather, make_pairs, pressure_gradient,
+                        viscous_acceleration)
+from .particles import DUMMY, FLUID, PAD, Particles
 from .pressure import Aggregates, assemble_ppe, solve_ppe
 
 #: the PPE source terms (``Physics.source``)
@@ -96,6 +97,18 @@ class Physics(eqx.Module):
     relaxation: float | None = eqx.field(static=True, default=None)
     dry_walls: bool = eqx.field(static=True, default=False)
 
+    def __check_init__(self):
+        if self.source not in SOURCES:
+            raise ValueError(f"source: {self.source!r} is not one of {SOURCES}")
+        if self.relaxation is not None:
+            if self.source == "density":
+                raise ValueError("relaxation: only the 'mixed' and 'continuity' PPE sources take a relaxation factor")
+            if isinstance(self.relaxation, bool) or not isinstance(self.relaxation, (int, float)) \
+                    or not 0.0 <= self.relaxation <= 1.0:
+                raise ValueError(f"relaxation: {self.relaxation!r} outside the allowed range [0, 1]")
+        elif self.source == "mixed":
+            raise ValueError("relaxation: the 'mixed' PPE source needs a relaxation factor alpha in [0, 1]")
+
 
 class Params(eqx.Module):
     """Continuous, traced (differentiable) model parameters.
@@ -122,9 +135,10 @@ class State(eqx.Module):
 
     ``neighbours``: ``None``, or the list built at the previous step's predicted positions ``r*``
     (``with_neighbours`` starts it). A viscous step then evaluates its viscous term at ``r_t`` on that
-    list instead of searching again: ``r_t - r*_{t-1} = -(grad p / rho + nu lap u) dt^2 / 2`` is
-    O(dt^2), about 1e-4 dr in case 1, so only pairs at the very edge of the support, where W and W'
-    vanish, can differ. The step returns the list it built at ``r*`` for the next step.
+    list instead of searching again: ``r_t - r*_{t-1} = -(g + nu lap u + grad p / rho) dt^2 / 2`` is
+    O(dt^2) (``g dt^2`` = 4e-7 m = 1.4e-4 dr for a particle at rest in case 1 at dr = 0.003), so only
+    pairs at the very edge of the support, where W and W' vanish, can differ. The step returns the list
+    it built at ``r*`` for the next step (without the particles it removed).
     """
 
     particles: Particles
@@ -137,7 +151,7 @@ class StepInfo(eqx.Module):
 
     ``cg_iterations``, ``cg_residual`` (relative), ``cg_converged``; ``cfl = max |u| dt / h`` over fluid;
     ``density_error = max (rho* - rho0) / rho0`` over fluid particles off the free surface (the
-    largest compression that the PPE removes) and ``density_error_mean``, the mean of
+    largest compression of the summation density, whichever density the PPE source uses) and ``density_error_mean``, the mean of
     ``|rho* - rho0| / rho0`` over them; ``n_free_surface``; ``overflow`` (a neighbour or cell capacity
     was exceeded: the step must be re-run with larger buffers); ``outside`` (a particle was outside
     the grid at ``r*``); ``removed`` (fluid particles that left the grid in this step and were turned
@@ -204,20 +218,14 @@ def with_neighbours(state: State, physics: Physics, grid: Grid, params: Params) 
 def make_step(physics: Physics, grid: Grid, dt: float):
     """The pure step function ``step(state, params) -> (state, info)`` for a fixed ``dt`` [s]."""
 
-    if physics.source not in SOURCES:
-        raise ValueError(f"source: {physics.source!r} is not one of {SOURCES}")
-    if physics.source == "mixed" and physics.relaxation is None:
-        raise ValueError("relaxation: the 'mixed' PPE source needs a relaxation factor alpha > 0")
-    if physics.relaxation is not None and not 0.0 <= physics.relaxation <= 1.0:
-        raise ValueError(f"relaxation: {physics.relaxation!r} outside the allowed range [0, 1]")
-    if physics.relaxation is not None and physics.source == "density":
-        raise ValueError("relaxation: only the 'mixed' and 'continuity' PPE sources take a relaxation factor")
-
     def step(state: State, params: Params):
         P = state.particles
         kernel, h, radius = _kernel_and_h(physics, params)
         gvec = jnp.array([0.0, -physics.g], P.pos.dtype)
-        carried = physics.viscous and state.neighbours is not None
+        carried = state.neighbours is not None
+        if carried and state.neighbours.idx.shape != (P.capacity, grid.max_neighbours):
+            raise ValueError(f"neighbours: the carried list has shape {state.neighbours.idx.shape}, the grid "
+                             f"needs ({P.capacity}, {grid.max_neighbours}); call with_neighbours again")
         fl = P.kind == FLUID
         fluid = fl[:, None]
         mask = P.mask
@@ -258,7 +266,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         rho_new = rho_star
         if physics.source == "continuity":
             rho_new = P.rho * (1.0 - dt * divergence(pairs, u_new, rho_star, P.mass))
-            rho_new = jnp.where(free | ~mask, physics.rho0, rho_new)
+            rho_new = jnp.where(free | (P.kind == DUMMY) | ~mask, physics.rho0, rho_new)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
 
         # a fluid particle thrown out of the neighbour grid (spray over the open top) is taken out of
@@ -267,6 +275,8 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         hi = lo + grid.cell * jnp.asarray(grid.shape, P.pos.dtype)
         gone = fl & jnp.any((pos_new < lo) | (pos_new >= hi), axis=1)
         kind_new = jnp.where(gone, PAD, P.kind)
+        if physics.source == "continuity":
+            rho_new = jnp.where(gone, physics.rho0, rho_new)
         u_new = jnp.where(gone[:, None], 0.0, u_new)
         new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p, q.kind), P,
                           (pos_new, u_new, rho_new, p, kind_new))
@@ -277,7 +287,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         bad_p = ~jnp.isfinite(p)
         bad = bad_pos | bad_vel | bad_p
         cell_ovf, nb_ovf, outside = nb.cell_overflow, nb.neighbour_overflow, nb.outside
-        if physics.viscous and not carried:  # a carried list was checked when it was built
+        if physics.viscous:  # a carried list's flags were reported before; OR-ing them again is free
             cell_ovf, nb_ovf = cell_ovf | nb_t.cell_overflow, nb_ovf | nb_t.neighbour_overflow
             outside = outside | nb_t.outside
         info = StepInfo(
@@ -299,6 +309,8 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             cell_overflow=cell_ovf,
             neighbour_overflow=nb_ovf,
         )
+        if carried:  # the particles removed in this step leave the list with them
+            nb = eqx.tree_at(lambda q: q.idx, nb, jnp.where(gather(gone, nb.idx), P.capacity, nb.idx))
         return State(new, state.t + dt, nb if carried else None), info
 
     return step

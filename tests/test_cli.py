@@ -48,3 +48,16 @@ def test_help_lists_the_flags():
                          text=True, check=True).stdout
     for flag in ["--dr", "--kernel", "--h-ratio", "--t-end", "--column", "--tank", "--gate-speed", "--out"]:
         assert flag in out
+
+
+def test_ppe_source_option_reaches_the_physics():
+    from jaxsph import dam_break
+    from jaxsph.cli import PPE_SOURCES
+    from jaxsph.simulate import physics_for
+
+    scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01)
+    assert set(PPE_SOURCES) == {"paper", "mixed", "continuity"}
+    for name, kw in PPE_SOURCES.items():
+        physics = physics_for(scene, **kw)
+        assert physics.source == {"paper": "density"}.get(name, name)
+        assert physics.relaxation == kw.get("relaxation")

@@ -55,8 +55,10 @@ def test_case1_front_against_koshizuka_oka():
     assert r.fluid_outside_tank() == 0
 
 
-def test_capacity_overflow_regrows_and_does_not_change_results():
-    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=0.0)
+@pytest.mark.parametrize("nu", [0.0, 1e-6])
+def test_capacity_overflow_regrows_and_does_not_change_results(nu):
+    """Also with a viscous scene, whose carried neighbour list is rebuilt for the grown grid."""
+    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=nu)
     ref = simulate(scene, t_end=0.05, progress=False)
     g = scene.grid()
     tight = Grid(g.origin, g.cell, g.shape, 3, 6)
@@ -77,10 +79,14 @@ def test_padding_does_not_change_results():
                                rtol=1e-12, atol=1e-15)
 
 
-def _primitives(scene):
+def _primitives(scene, carried=False):
+    from jaxsph import with_neighbours
+
     physics = physics_for(scene)
     step = make_step(physics, scene.grid(), 1e-4)
     state = State(scene.particles(), jnp.zeros(()))
+    if carried:
+        state = with_neighbours(state, physics, scene.grid(), Params(scene.h_ratio, scene.nu))
     jaxpr = jax.make_jaxpr(step)(state, Params(scene.h_ratio, scene.nu))
     names = []
 
@@ -105,6 +111,8 @@ def test_scene_computes_only_what_it_needs():
     gate = _primitives(dam_break(**base, nu=0.0, gate_speed=0.5))
     # an inviscid step has one neighbour search (one argsort) instead of two and fewer operations
     assert viscous.count("sort") == 2 * inviscid.count("sort") > 0
+    # ... and one when it carries the previous step's list (State.neighbours)
+    assert _primitives(dam_break(**base, nu=1e-6), carried=True).count("sort") == inviscid.count("sort")
     assert len(inviscid) < len(viscous)
     # without a gate, no moving-wall update: the gate step reads the `moving` mask, the other does not
     assert len(gate) > len(inviscid)
@@ -156,7 +164,7 @@ def test_first_step_pressure_and_the_time_step(source):
     """One step from rest in a 0.2 x 0.4 m tank (dr = 0.01) at dt and dt / 4. With the paper's source the
     cut-off kernel support below the free surface reads as expansion, a source ~ 1/dt^2: the pressure
     deficit grows as dt shrinks (measured: 29 % and 261 % RMS of rho g H). The continuity density sees
-    no such artefact: its first pressure, ``div(grad p / rho) = rho0 div u* / dt`` with ``u* = g dt``,
+    no such artefact: its first pressure, ``div(grad p / rho) = div u* / dt`` with ``u* = g dt``,
     does not depend on dt (measured: changes by 1.2e-4 rho g H RMS). It is 15 % RMS off the hydrostatic
     profile (the discrete divergence of ``u*`` and the Shao-Lo Laplacian are not exactly adjoint);
     the accumulated continuity density corrects that within a few steps (1.7 % at t = 0.05 s)."""
