@@ -13,7 +13,8 @@ RHO, G = 1000.0, 9.81
 
 
 @pytest.mark.xfail(strict=True, reason="known: the free surface beside the side walls is not at rest; "
-                   "after 1 s particles have moved several dr (issue 2 closing note)")
+                   "after 1 s particles have moved several dr with the paper's source, ~2 dr with "
+                   "--ppe-source continuity (issue 2 closing notes)")
 def test_hydrostatic_tank_at_rest():
     scene = hydrostatic(width=0.2, depth=0.4, dr=0.01)
     r = simulate(scene, t_end=1.0, dt_out=0.05, progress=False)
