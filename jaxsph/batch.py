@@ -119,8 +119,7 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     for k, s in enumerate(scenes):
         diag = jax.jit(lambda P, s=s: diagnostics(P, s)[:3])
         for f in range(n_frames + 1):
-            P = frames[0][f] if batched else frames[k][f]
-            P = jax.tree_util.tree_map(lambda a: a[k], P) if batched else P
+            P = jax.tree_util.tree_map(lambda a: a[k], frames[0][f]) if batched else frames[k][f]
             series[k, :, f] = np.asarray(diag(P))
         cg.append(np.concatenate([np.asarray(i[k] if batched else i).ravel() for i in (its[0] if batched else its[k])]))
     t = np.arange(n_frames + 1) * n_sub * dt

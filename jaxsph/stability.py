@@ -47,15 +47,14 @@ CONTINUITY = PPE_SOURCES["continuity"]
 def _cases(quick: bool) -> list[Case]:
     dr = 0.02 if quick else 0.008
     t1 = 0.15 if quick else 0.42
+    tank = {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}
+    t_rest = 0.3 if quick else 2.0
     c = [
-        Case("hydrostatic", "hydrostatic", {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01},
-             0.3 if quick else 2.0, what="tank at rest, the paper's method"),
-        Case("hydrostatic corrected", "hydrostatic",
-             {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}, 0.3 if quick else 2.0,
-             {"surface_gradient": "corrected", "dry_walls": True}, what="tank at rest, corrected surface gradient"),
-        Case("hydrostatic continuity", "hydrostatic",
-             {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}, 0.3 if quick else 2.0,
-             CONTINUITY, what="tank at rest, PPE source on the continuity density"),
+        Case("hydrostatic", "hydrostatic", tank, t_rest, what="tank at rest, the paper's method"),
+        Case("hydrostatic corrected", "hydrostatic", tank, t_rest, {"surface_gradient": "corrected", "dry_walls": True},
+             what="tank at rest, corrected surface gradient"),
+        Case("hydrostatic continuity", "hydrostatic", tank, t_rest, CONTINUITY,
+             what="tank at rest, PPE source on the continuity density"),
     ]
     for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.35, 0.5)):
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))

@@ -246,13 +246,14 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
         alpha = physics.relaxation or 0.0
-        if physics.source == "continuity":
-            rho_c = P.rho * (1.0 - dt * divergence(pairs, u_star, rho_star, P.mass))
-            source = (physics.rho0 - rho_c + alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
-        else:
-            source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
+        source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
+        if physics.source != "density":
+            div_star = divergence(pairs, u_star, rho_star, P.mass)
             if physics.source == "mixed":
-                source = divergence(pairs, u_star, rho_star, P.mass) / dt + alpha * source
+                source = div_star / dt + alpha * source
+            else:  # continuity: eq. (14) on rho_c, plus alpha times the compression of rho*
+                rho_c = P.rho * (1.0 - dt * div_star)
+                source = (physics.rho0 - rho_c + alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
                                        physics.beta, source, dry_walls=physics.dry_walls,
                                        boxes=physics.coarse, pos=r_star)
@@ -263,10 +264,6 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / rho_star[:, None]
             grad_p = jnp.where(free[:, None], corrected, grad_p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
-        rho_new = rho_star
-        if physics.source == "continuity":
-            rho_new = P.rho * (1.0 - dt * divergence(pairs, u_new, rho_star, P.mass))
-            rho_new = jnp.where(free | (P.kind == DUMMY) | ~mask, physics.rho0, rho_new)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
 
         # a fluid particle thrown out of the neighbour grid (spray over the open top) is taken out of
@@ -275,8 +272,10 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         hi = lo + grid.cell * jnp.asarray(grid.shape, P.pos.dtype)
         gone = fl & jnp.any((pos_new < lo) | (pos_new >= hi), axis=1)
         kind_new = jnp.where(gone, PAD, P.kind)
-        if physics.source == "continuity":
-            rho_new = jnp.where(gone, physics.rho0, rho_new)
+        rho_new = rho_star
+        if physics.source == "continuity":  # rho0 again on the free surface, dummies and padding
+            rho_new = P.rho * (1.0 - dt * divergence(pairs, u_new, rho_star, P.mass))
+            rho_new = jnp.where(free | (kind_new == DUMMY) | (kind_new == PAD), physics.rho0, rho_new)
         u_new = jnp.where(gone[:, None], 0.0, u_new)
         new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p, q.kind), P,
                           (pos_new, u_new, rho_new, p, kind_new))
