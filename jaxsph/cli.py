@@ -39,7 +39,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--gate-speed", type=float, default=None,
                    help="gate lifting speed [m/s] (default: none for dam-break, 0.86 for cruchaga)")
     r.add_argument("--nu", type=float, default=None, help="kinematic viscosity [m^2/s] (0: inviscid)")
-    r.add_argument("--cfl", type=float, default=0.2, help="Courant number of the time-step rule")
+    r.add_argument("--cfl", type=float, default=0.2, help="Courant number of the time-step rule (allowed 0.15-0.35; 0.1-0.35 with "
+                   "--ppe-source continuity)")
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default="paper",
                    help="PPE right-hand side: the paper's density-invariant eq. (14) on the summation "
                         "density; the mixed velocity-divergence + relaxed (0.05) density source; or eq. (14) "
@@ -182,7 +183,8 @@ def run(args) -> int:
         if scene.gauge_x is not None else ("height gauge", "-"),
     ]
     rows.append(("fluid lost", f"{summary['fluid_removed']} removed (left the domain), "
-                               f"{summary['fluid_outside_tank']} through a wall at the end"))
+                               f"{summary['fluid_through_walls']} through a wall or the floor, "
+                               f"{summary['fluid_over_walls']} over the wall top"))
     for e in summary["errors"]:
         tag = "" if e["experimental"] else " [numerical MPS]"
         rows.append((f"{e['quantity']} vs {e['file']}{tag}",

@@ -115,9 +115,9 @@ class Scene:
 
     @property
     def velocity_scale(self) -> float:
-        """Largest expected speed: ``2 sqrt(g H)`` (Ritter front speed), or the gate speed if larger."""
-        u = 2.0 * math.sqrt(9.81 * self.column[1])
-        return max(u, self.gate_speed or 0.0)
+        """Largest expected fluid speed: ``2 sqrt(g H)`` (Ritter front speed). A gate's own speed bounds
+        the time step separately (``step.time_step``)."""
+        return 2.0 * math.sqrt(9.81 * self.column[1])
 
     def lattice(self):
         """Host-side particle lattice: ``(pos (m, 2), kind (m,), wall_of (m,), moving (m,))`` (numpy)."""

@@ -21,15 +21,21 @@ import numpy as np
 from .diagnostics import compare, datasets_for, front, height_at
 from .kernels import Kernel
 from .neighbours import Grid
-from .particles import FLUID
+from .particles import FLUID, PAD
 from .pressure import make_aggregates
 from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step, with_neighbours
 
-__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "SERIES"]
+__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES"]
 
-#: the largest Courant number ``simulate`` accepts (see ``step.time_step``)
-CFL_MAX = 0.5
+#: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
+#: ``step.time_step``), from the stability suite on case 1 at dr = 0.008. Above 0.35 a particle is
+#: pushed through the right wall at the impact (CFL 0.5). Below 0.15 the paper's source, whose
+#: free-surface artefact grows like 1/dt^2, gains energy (4.7 % of the initial potential energy at
+#: 0.1, 631 % and 69 particles lost at 0.05); the continuity source is stable at 0.1 and gains 9.3 %
+#: at 0.05.
+CFL_RANGE = {"density": (0.15, 0.35), "mixed": (0.15, 0.35), "continuity": (0.1, 0.35)}
+CFL_MAX = max(hi for _, hi in CFL_RANGE.values())
 
 
 class SimulationError(RuntimeError):
@@ -72,7 +78,8 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
 def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2):
     """Time stepping of a run: ``(n_frames, n_sub, dt)`` with ``n_frames * n_sub * dt = t_end``."""
     n_frames = max(1, math.ceil(t_end / dt_out - 1e-9))
-    dt_max = time_step(scene.h_ratio * scene.dr, scene.velocity_scale, scene.nu, scene.nu > 0, cfl)
+    dt_max = time_step(scene.h_ratio * scene.dr, scene.velocity_scale, scene.nu, scene.nu > 0, cfl,
+                       scene.gate_speed)
     n_sub, dt = n_substeps(t_end / n_frames, dt_max)
     return n_frames, n_sub, dt
 
@@ -153,14 +160,43 @@ class Result:
 
     def fluid_outside_tank(self, tolerance: float | None = None) -> int:
         """Fluid particles whose centre lies beyond a wall face by more than ``tolerance`` (default
-        ``dr/2``: beyond the wall row, i.e. through a wall) at the end of the run."""
+        ``dr/2``: beyond the wall row, i.e. through a wall) below the wall top at the end of the run.
+        Spray above the wall top is counted by ``fluid_over_walls``."""
         if self.state is None:
             return 0
         P, s = self.state.particles, self.scene
         f = np.asarray(P.kind) == FLUID
         x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
         h = 0.5 * s.dr if tolerance is None else tolerance
-        return int(np.sum((x < -h) | (x > s.length + h) | (y < -h)))
+        return int(np.sum((((x < -h) | (x > s.length + h)) & (y <= s.tank[1])) | (y < -h)))
+
+    def removed_exits(self) -> np.ndarray:
+        """``(m, 2)`` where the fluid particles removed during the run left the neighbour grid (a removed
+        particle becomes padding and keeps that position)."""
+        if self.state is None:
+            return np.zeros((0, 2))
+        kind0 = self.scene.lattice()[1]
+        m = len(kind0)
+        P = self.state.particles
+        gone = (kind0 == FLUID) & (np.asarray(P.kind)[:m] == PAD)
+        return np.asarray(P.pos)[:m][gone]
+
+    def fluid_over_walls(self) -> int:
+        """Spray that went over the top of the tank walls (open tank): removed particles that left the
+        grid above the wall top, and live ones beyond a wall face above it at the end."""
+        if self.state is None:
+            return 0
+        P, s = self.state.particles, self.scene
+        f = np.asarray(P.kind) == FLUID
+        x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
+        h = 0.5 * s.dr
+        airborne = int(np.sum(((x < -h) | (x > s.length + h)) & (y > s.tank[1])))
+        return airborne + int(np.sum(self.removed_exits()[:, 1] > s.tank[1]))
+
+    def fluid_through_walls(self) -> int:
+        """Fluid that crossed a wall or the floor: beyond a face below the wall top at the end, or removed
+        below the wall top (conservative: spray that went over a wall and fell beside it counts too)."""
+        return self.fluid_outside_tank() + int(np.sum(self.removed_exits()[:, 1] <= self.scene.tank[1]))
 
     def cg_stats(self) -> dict:
         it = self.steps["cg_iterations"]
@@ -186,6 +222,7 @@ class Result:
             "grid": {"cell_capacity": self.grid.cell_capacity, "max_neighbours": self.grid.max_neighbours},
             "fluid_removed": int(np.sum(self.steps["removed"])) if "removed" in self.steps else 0,
             "fluid_outside_tank": self.fluid_outside_tank(),
+            "fluid_over_walls": self.fluid_over_walls(), "fluid_through_walls": self.fluid_through_walls(),
             "completed": self.completed, "notes": self.notes,
             "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
             "height_gauge": self.height_gauge.tolist(), "errors": self.errors(),
@@ -226,9 +263,12 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     t_end = scene.t_end if t_end is None else t_end
     if not (isinstance(t_end, (int, float)) and t_end > 0):
         raise ValueError(f"t_end: must be > 0 s, got {t_end!r}")
-    if not (isinstance(cfl, (int, float)) and 0 < cfl <= CFL_MAX):
-        raise ValueError(f"cfl: {cfl!r} outside the allowed range (0, {CFL_MAX}] (the stability suite shows "
-                         f"case 1 stable up to {CFL_MAX}; the default is 0.2)")
+    source = physics_kw.get("source", "density")
+    lo, hi = CFL_RANGE.get(source, CFL_RANGE["density"])
+    if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
+        raise ValueError(f"cfl: {cfl!r} outside the allowed range [{lo}, {hi}] for the PPE source {source!r} "
+                         f"(the stability suite: above {hi} particles are pushed through a wall at the impact, "
+                         f"below {lo} the source gains energy; the default is 0.2)")
     if not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
         raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")
     params = params or Params(scene.h_ratio, scene.nu)

@@ -4,7 +4,8 @@
 Every case records the largest density error of the fluid off the free surface, the mechanical energy
 ``E = sum m (|u|^2 / 2 + g y)`` of the fluid over time, fluid mass and particle count, CG iterations and
 residuals, the time step, and whether the run stopped (with its named error). A case is *stable* when it
-reaches its end time with finite values, no lost fluid, every CG solve converged and no energy gain
+reaches its end time with finite values, no fluid through a wall or the floor (spray thrown over the
+top of the open tank's walls is counted, not a failure), every CG solve converged and no energy gain
 (``max E(t) - E(0)`` at most 0.1 % of the initial potential energy ``sum m g y`` above the tank floor):
 the projection and the free-surface condition only remove energy, so a gain is a numerical instability.
 A tank at rest must also stay at rest (displacement and velocity bounds of its own).
@@ -56,10 +57,11 @@ def _cases(quick: bool) -> list[Case]:
         Case("hydrostatic continuity", "hydrostatic", tank, t_rest, CONTINUITY,
              what="tank at rest, PPE source on the continuity density"),
     ]
-    for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.35, 0.5)):
+    for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.15, 0.2, 0.35, 0.5)):
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
-    c.append(Case("cfl 0.05 continuity", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 0.05, **CONTINUITY},
-                  what="small time step, PPE source on the continuity density"))
+    for cfl in ((0.1,) if quick else (0.05, 0.1)):
+        c.append(Case(f"cfl {cfl:g} continuity", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl, **CONTINUITY},
+                      what="small time step, PPE source on the continuity density"))
     c.append(Case("cfl 1.0", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 1.0}, what="above the enforced limit"))
     for nu in ((1e-6, 1e-1) if quick else (1e-6, 1e-4, 1e-2, 1e-1)):
         c.append(Case(f"nu {nu:g}", "koshizuka-oka", {"dr": dr, "nu": nu}, t1,
@@ -67,6 +69,8 @@ def _cases(quick: bool) -> list[Case]:
     c += [
         Case("tall column (aspect 4)", "dam-break", {"column": (0.1, 0.4), "tank": (0.6, 0.45), "dr": dr}, t1),
         Case("wide shallow (aspect 0.25)", "dam-break", {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1),
+        Case("wide shallow continuity", "dam-break", {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1,
+             CONTINUITY, what="PPE source on the continuity density"),
         Case("fast gate 5 m/s", "cruchaga", {"dr": dr, "gate_speed": 5.0}, 0.15 if quick else 0.35),
         Case("slow gate 0.1 m/s", "cruchaga", {"dr": dr, "gate_speed": 0.1}, 0.15 if quick else 0.35),
         Case("coarse (5 across)", "cruchaga", {"dr": 0.114 / 5}, 0.15 if quick else 0.35),
@@ -116,7 +120,7 @@ def run_case(case: Case, progress: bool = False) -> dict:
     if failed:
         problems.append(failed)
     if rec["fluid_lost"]:
-        problems.append(f"{rec['fluid_lost']} fluid particles lost")
+        problems.append(f"{rec['fluid_lost']} fluid particles through a wall")
     if rec["cg_unconverged_steps"]:
         problems.append(f"CG unconverged in {rec['cg_unconverged_steps']} steps")
     if rec["energy_gain"] is not None and rec["energy_gain"] > 1e-3:
@@ -167,7 +171,7 @@ def _record(r) -> dict:
         "energy_initial": float(e[0]), "energy_final": float(e[-1]), "energy_gain": gain,
         "fluid_count": [int(r.fluid_count[0]), int(r.fluid_count[-1])],
         "fluid_mass": [float(r.fluid_mass[0]), float(r.fluid_mass[-1])],
-        "fluid_lost": int(r.fluid_count[0] - r.fluid_count[-1]) + r.fluid_outside_tank(),
+        "fluid_lost": r.fluid_through_walls(), "fluid_over_walls": r.fluid_over_walls(),
         "cg_median": cg["median"], "cg_max": cg["max"], "cg_max_residual": cg["max_residual"],
         "cg_unconverged_steps": cg["unconverged_steps"], "cfl_max": float(np.max(r.steps["cfl"], initial=0.0)),
         "front_final": float(r.front[-1]),
@@ -212,7 +216,7 @@ def _f(v, spec):
 
 def format_table(recs) -> str:
     head = ["case", "status", "particles", "steps", "dt [s]", "run s", "max |drho|/rho0 %", "E gain % of PE0",
-            "fluid lost", "CG median/max", "max CG residual", "max CFL"]
+            "fluid through walls", "over walls", "CG median/max", "max CG residual", "max CFL"]
     rows = []
     for r in recs:
         if "steps" not in r:
@@ -221,6 +225,7 @@ def format_table(recs) -> str:
         rows.append([r["case"], r["status"], r["particles"], r["steps"], _f(r["dt"], ".2e"), _f(r["runtime_s"], ".1f"),
                      _f(r["density_error_max"] * 100, ".2f"),
                      _f(None if r["energy_gain"] is None else r["energy_gain"] * 100, ".2f"), r["fluid_lost"],
+                     r.get("fluid_over_walls", "-"),
                      f"{_f(r['cg_median'], '.0f')}/{r['cg_max']}", _f(r["cg_max_residual"], ".1e"),
                      _f(r["cfl_max"], ".2f")])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -181,13 +181,23 @@ class StepInfo(eqx.Module):
     neighbour_overflow: Bool[Array, ""]
 
 
-def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 0.2) -> float:
-    """The time-step rule: ``dt = min(cfl h / U, 0.125 h^2 / nu)``.
+#: a moving wall advances at most this fraction of ``h`` per step (``time_step``)
+GATE_CFL = 0.5
 
-    ``U`` is the largest velocity expected in the scene (for a dam break ``2 sqrt(g H)``, the Ritter
-    front speed, or the gate speed if larger); the second bound is the explicit viscous limit.
+
+def time_step(h: float, velocity: float, nu: float, viscous: bool, cfl: float = 0.2,
+              wall_speed: float | None = None) -> float:
+    """The time-step rule: ``dt = min(cfl h / U, GATE_CFL h / V, 0.125 h^2 / nu)``.
+
+    ``U`` is the largest fluid velocity expected in the scene (for a dam break ``2 sqrt(g H)``, the
+    Ritter front speed); ``V`` the speed of a moving wall (a gate lifted out of the water): it slides
+    along the fluid and needs no fluid CFL margin, only a bounded displacement per step (taking the
+    fluid's CFL for a 5 m/s gate shrinks dt to 0.085 h / U, where the paper's PPE source is stiff and
+    gains 10.7 % energy). The last bound is the explicit viscous limit.
     """
     dt = cfl * h / velocity
+    if wall_speed:
+        dt = min(dt, GATE_CFL * h / wall_speed)
     if viscous and nu > 0:
         dt = min(dt, 0.125 * h * h / nu)
     return dt

@@ -46,6 +46,51 @@ def test_fluid_leaving_the_domain_is_removed_and_reported():
     assert removed > 0 and any("left the domain" in n for n in r.notes)
     assert r.summary()["fluid_removed"] == removed
     assert r.fluid_count[0] - r.fluid_count[-1] == removed
+    # they left below the wall top: counted (conservatively) as fluid through a wall, not as spray
+    assert r.fluid_through_walls() == removed and r.fluid_over_walls() == 0
+
+
+def test_spray_over_the_walls_is_told_apart_from_fluid_through_a_wall():
+    """The tank is open: fluid thrown over the top of a wall is spray (counted, not a fault); fluid
+    beyond a wall face below its top, or removed below it, went through the wall."""
+    import dataclasses
+
+    import equinox as eqx
+
+    from jaxsph import FLUID, PAD, State
+
+    scene = dam_break(**SMALL)
+    r = simulate(scene, t_end=0.01, progress=False)
+    assert r.fluid_over_walls() == r.fluid_through_walls() == r.fluid_outside_tank() == 0
+    P = r.state.particles
+    f = np.nonzero(np.asarray(P.kind) == FLUID)[0]
+    L, top = scene.length, scene.tank[1]
+    pos, kind = np.asarray(P.pos).copy(), np.asarray(P.kind).copy()
+    pos[f[0]] = (L + 0.02, top + 0.05)  # airborne beyond the right wall, above its top
+    pos[f[1]] = (L + 0.02, 0.5 * top)  # beyond the right wall face, below its top
+    pos[f[2]], kind[f[2]] = (-0.05, top + 0.1), PAD  # removed above the wall top
+    pos[f[3]], kind[f[3]] = (L + 0.05, 0.02), PAD  # removed below it
+    moved = eqx.tree_at(lambda q: (q.pos, q.kind), P, (pos, kind))
+    r2 = dataclasses.replace(r, state=State(moved, r.state.t))
+    assert r2.fluid_outside_tank() == 1
+    assert r2.fluid_over_walls() == 2 and r2.fluid_through_walls() == 2
+    s = r2.summary()
+    assert s["fluid_over_walls"] == 2 and s["fluid_through_walls"] == 2
+
+
+def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_fluid_step():
+    from jaxsph import time_step
+    from jaxsph.simulate import CFL_RANGE
+
+    for cfl in (0.1, 0.5):
+        with pytest.raises(ValueError, match=r"cfl: .* outside the allowed range \[0.15, 0.35\] for the PPE source 'density'"):
+            simulate(dam_break(**SMALL), progress=False, t_end=0.02, cfl=cfl)
+    assert CFL_RANGE["continuity"][0] == 0.1
+    r = simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=0.1, source="continuity", relaxation=0.3)
+    assert r.completed
+    h = 0.012
+    assert time_step(h, 2.0, 0.0, False, 0.2, wall_speed=1.0) == 0.2 * h / 2.0  # a slow gate: the fluid rules
+    assert time_step(h, 2.0, 0.0, False, 0.2, wall_speed=50.0) == 0.5 * h / 50.0  # a very fast one: its own bound
 
 
 @pytest.mark.parametrize("kw, word", [({"cfl": 0.0}, "cfl"), ({"cfl": 1.0}, "cfl"), ({"t_end": -1.0}, "t_end"),
