@@ -71,6 +71,8 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
         while math.ceil((hi[0] - lo[0]) / size) * math.ceil((hi[1] - lo[1]) / size) > COARSE_MAX_BOXES:
             size *= 1.1
         boxes = make_aggregates(lo, hi, size)
+    kw.setdefault("walls", (-0.5 * scene.dr, scene.length + 0.5 * scene.dr, -0.5 * scene.dr,
+                            scene.tank_cells[1] * scene.dr))
     return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
                    moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
 
@@ -222,6 +224,7 @@ class Result:
             "grid": {"cell_capacity": self.grid.cell_capacity, "max_neighbours": self.grid.max_neighbours},
             "fluid_removed": int(np.sum(self.steps["removed"])) if "removed" in self.steps else 0,
             "fluid_outside_tank": self.fluid_outside_tank(),
+            "fluid_wall_stops": int(np.sum(self.steps["wall_stops"])) if "wall_stops" in self.steps else 0,
             "fluid_over_walls": self.fluid_over_walls(), "fluid_through_walls": self.fluid_through_walls(),
             "completed": self.completed, "notes": self.notes,
             "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
@@ -346,6 +349,10 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
                      f"{int(info.cg_iterations[k])} iterations (maxiter {physics.maxiter}), relative residual "
                      f"{float(info.cg_residual[k]):.2e} > tol {physics.tol:g} (strict mode)")
             break
+        if info.wall_stops.any():
+            k = int(np.argmax(info.wall_stops > 0))
+            notes.append(f"{int(info.wall_stops.sum())} fluid particle(s) reached a wall row near t = "
+                         f"{float(state.t) + (k + 1) * dt:.4f} s and were stopped at the wall face")
         if info.removed.any():
             k = int(np.argmax(info.removed > 0))
             notes.append(f"{int(info.removed.sum())} fluid particle(s) left the domain (thrown out of the "

@@ -8,7 +8,8 @@ reaches its end time with finite values, no fluid through a wall or the floor (s
 top of the open tank's walls is counted, not a failure), every CG solve converged and no energy gain
 (``max E(t) - E(0)`` at most 0.1 % of the initial potential energy ``sum m g y`` above the tank floor):
 the projection and the free-surface condition only remove energy, so a gain is a numerical instability.
-A tank at rest must also stay at rest (displacement and velocity bounds of its own).
+A tank at rest must also stay at rest (displacement and velocity bounds of its own). "wall stops"
+counts the particle-steps in which the wall guard (``step.Physics.walls``) stopped fluid at a wall face.
 """
 
 from __future__ import annotations
@@ -172,6 +173,7 @@ def _record(r) -> dict:
         "fluid_count": [int(r.fluid_count[0]), int(r.fluid_count[-1])],
         "fluid_mass": [float(r.fluid_mass[0]), float(r.fluid_mass[-1])],
         "fluid_lost": r.fluid_through_walls(), "fluid_over_walls": r.fluid_over_walls(),
+        "wall_stops": int(np.sum(r.steps["wall_stops"])) if "wall_stops" in r.steps else 0,
         "cg_median": cg["median"], "cg_max": cg["max"], "cg_max_residual": cg["max_residual"],
         "cg_unconverged_steps": cg["unconverged_steps"], "cfl_max": float(np.max(r.steps["cfl"], initial=0.0)),
         "front_final": float(r.front[-1]),
@@ -216,7 +218,7 @@ def _f(v, spec):
 
 def format_table(recs) -> str:
     head = ["case", "status", "particles", "steps", "dt [s]", "run s", "max |drho|/rho0 %", "E gain % of PE0",
-            "fluid through walls", "over walls", "CG median/max", "max CG residual", "max CFL"]
+            "fluid through walls", "over walls", "wall stops", "CG median/max", "max CG residual", "max CFL"]
     rows = []
     for r in recs:
         if "steps" not in r:
@@ -225,7 +227,7 @@ def format_table(recs) -> str:
         rows.append([r["case"], r["status"], r["particles"], r["steps"], _f(r["dt"], ".2e"), _f(r["runtime_s"], ".1f"),
                      _f(r["density_error_max"] * 100, ".2f"),
                      _f(None if r["energy_gain"] is None else r["energy_gain"] * 100, ".2f"), r["fluid_lost"],
-                     r.get("fluid_over_walls", "-"),
+                     r.get("fluid_over_walls", "-"), r.get("wall_stops", "-"),
                      f"{_f(r['cg_median'], '.0f')}/{r['cg_max']}", _f(r["cg_max_residual"], ".1e"),
                      _f(r["cfl_max"], ".2f")])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -79,6 +79,16 @@ class Physics(eqx.Module):
             the wall pressure at the water line then exceeds the fluid's and pushes the corner
             particles off the wall (seen in a hydrostatic tank). Also keeps dry walls out of the
             corrected surface gradient.
+        walls: ``(x_left, x_right, y_floor, y_top)`` of a rectangular tank: the lines of the wall rows'
+            centres and the wall top [m] (``simulate.physics_for`` sets them). A fluid particle whose
+            step would carry its centre from inside across a wall row below the top (or across the
+            floor row) is stopped at that wall's inner face, half a spacing inside, with its velocity
+            into the wall removed, and counted in ``StepInfo.wall_stops``. The pressure of the wall
+            rows should keep fluid half a spacing from them (the closest approach on case 1 at
+            dr = 0.008 is 0.39 dr from a wall particle), so this only acts on the fault it guards
+            against: at a violent impact a particle on the free surface next to a dry wall (both at
+            p = 0, so the pair exerts no force) can otherwise pass through the wall rows.
+            ``None``: no guard.
     """
 
     kernel: Kernel
@@ -96,6 +106,7 @@ class Physics(eqx.Module):
     source: str = eqx.field(static=True, default="density")
     relaxation: float | None = eqx.field(static=True, default=None)
     dry_walls: bool = eqx.field(static=True, default=False)
+    walls: tuple[float, float, float, float] | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.source not in SOURCES:
@@ -159,7 +170,8 @@ class StepInfo(eqx.Module):
     ``radius_too_large`` (search radius above the cell size); ``nonfinite`` (NaN/Inf in the new state),
     ``nonfinite_what`` (bits: 1 position, 2 velocity, 4 pressure) and ``n_nonfinite`` (particles);
     ``density_error_abs = max |rho* - rho0| / rho0`` over fluid particles off the free surface;
-    ``cell_overflow`` / ``neighbour_overflow``: which capacity ``overflow`` refers to.
+    ``cell_overflow`` / ``neighbour_overflow``: which capacity ``overflow`` refers to;
+    ``wall_stops``: fluid particles stopped at a wall face in this step (``Physics.walls``).
     """
 
     cg_iterations: Int[Array, ""]
@@ -179,6 +191,7 @@ class StepInfo(eqx.Module):
     density_error_abs: Float[Array, ""]
     cell_overflow: Bool[Array, ""]
     neighbour_overflow: Bool[Array, ""]
+    wall_stops: Int[Array, ""]
 
 
 #: a moving wall advances at most this fraction of ``h`` per step (``time_step``)
@@ -275,6 +288,9 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             grad_p = jnp.where(free[:, None], corrected, grad_p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
+        stops = jnp.zeros((), jnp.int32)
+        if physics.walls is not None:
+            pos_new, u_new, stops = _stop_at_walls(physics.walls, 0.5 * physics.dr, fl, P.pos, pos_new, u_new)
 
         # a fluid particle thrown out of the neighbour grid (spray over the open top) is taken out of
         # the simulation: it becomes padding and is counted in ``removed`` (the driver reports it)
@@ -317,12 +333,30 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             density_error_abs=jnp.max(jnp.abs(derr)),
             cell_overflow=cell_ovf,
             neighbour_overflow=nb_ovf,
+            wall_stops=stops,
         )
         if carried:  # the particles removed in this step leave the list with them
             nb = eqx.tree_at(lambda q: q.idx, nb, jnp.where(gather(gone, nb.idx), P.capacity, nb.idx))
         return State(new, state.t + dt, nb if carried else None), info
 
     return step
+
+
+def _stop_at_walls(walls, half, fluid, pos_old, pos, vel):
+    """Fluid crossing a wall row of a rectangular tank in this step is put back at the wall's inner face
+    (``half`` = dr/2 inside the row) without its velocity into the wall. Returns ``(pos, vel, count)``."""
+    xl, xr, yf, top = walls
+    x, y, ux, uy = pos[:, 0], pos[:, 1], vel[:, 0], vel[:, 1]
+    was_in = fluid & (pos_old[:, 0] >= xl) & (pos_old[:, 0] <= xr)  # not spray already beside the tank
+    left = was_in & (y <= top) & (x < xl)
+    right = was_in & (y <= top) & (x > xr)
+    floor = fluid & (pos_old[:, 1] >= yf) & (y < yf)
+    x = jnp.where(left, xl + half, jnp.where(right, xr - half, x))
+    ux = jnp.where(left, jnp.maximum(ux, 0.0), jnp.where(right, jnp.minimum(ux, 0.0), ux))
+    y = jnp.where(floor, yf + half, y)
+    uy = jnp.where(floor, jnp.maximum(uy, 0.0), uy)
+    count = jnp.sum(left | right | floor).astype(jnp.int32)
+    return jnp.stack([x, y], axis=1), jnp.stack([ux, uy], axis=1), count
 
 
 def n_substeps(dt_out: float, dt_max: float) -> tuple[int, float]:

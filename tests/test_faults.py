@@ -120,3 +120,34 @@ def test_quick_stability_cases(name):
     else:
         assert rec["status"] == "stable", rec["status"]
         assert rec["density_error_max"] < 0.05
+
+
+def test_fluid_driven_at_a_wall_is_stopped_at_its_face_and_counted():
+    """A fluid particle thrown at the right wall fast enough to cross its rows in one step is put back at
+    the wall's inner face, without its velocity into the wall, and counted; without the guard
+    (``walls=None``) it ends up beyond the wall row."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsph import FLUID, State, make_step
+    from jaxsph.simulate import physics_for, setup
+
+    scene = dam_break(**SMALL)
+    P = scene.particles()
+    pos, vel = np.asarray(P.pos).copy(), np.asarray(P.vel).copy()
+    i = int(np.argmax(np.where(np.asarray(P.kind) == FLUID, pos[:, 0] + pos[:, 1], -1.0)))  # top right
+    L = scene.length
+    pos[i] = (L - 0.5 * scene.dr, 0.5 * scene.dr)  # next to the right wall on the floor
+    vel[i] = (30.0, 0.0)
+    P = eqx.tree_at(lambda q: (q.pos, q.vel), P, (jnp.asarray(pos), jnp.asarray(vel)))
+    _, _, dt = setup(scene, 0.02)
+    out = {}
+    for walls in ("default", None):
+        kw = {} if walls == "default" else {"walls": None}
+        step = jax.jit(make_step(physics_for(scene, **kw), scene.grid(), dt))
+        state, info = step(State(P, jnp.zeros(())), Params(scene.h_ratio, 0.0))
+        out[walls] = (np.asarray(state.particles.pos)[i], np.asarray(state.particles.vel)[i], int(info.wall_stops))
+    (x, _), (ux, _), stops = out["default"]
+    assert stops == 1 and x == pytest.approx(L) and ux <= 0.0
+    assert out[None][0][0] > L + 0.5 * scene.dr and out[None][2] == 0
