@@ -32,7 +32,7 @@ class Pairs(eqx.Module):
 
     Attributes:
         idx: ``(n, k)`` neighbour indices; valid: ``(n, k)`` real pairs.
-        rij: ``(n, k, 2)`` ``r_i - r_j``;  r: ``(n, k)`` ``|r_ij|`` (1 on empty slots).
+        rij: ``(n, k, 2)`` ``r_i - r_j``;  r: ``(n, k)`` ``|r_ij|`` (1 on empty slots, 0 for two particles on one spot, whose gradient is 0).
         w: ``(n, k)`` ``W(r_ij)``;  dw: ``(n, k)`` ``W'(r_ij)``;  grad: ``(n, k, 2)`` ``grad_i W_ij``.
         w0: ``W(0)``, the self contribution.
         h: smoothing length.
@@ -54,10 +54,11 @@ def make_pairs(pos: Float[Array, "n 2"], nbrs: Neighbours, kernel: Kernel, h) ->
     valid = nbrs.valid
     rij = pos[:, None, :] - gather(pos, nbrs.idx)
     r2 = jnp.sum(rij**2, axis=-1)
-    r = jnp.sqrt(jnp.where(valid, r2, 1.0))  # safe: listed pairs are distinct particles
+    apart = r2 > 0  # two particles on one spot (e.g. both stopped at a tank corner) have no direction
+    r = jnp.where(apart, jnp.sqrt(jnp.where(valid & apart, r2, 1.0)), 0.0)
     w = jnp.where(valid, kernel.w(r, h), 0.0)
     dw = jnp.where(valid, kernel.dw(r, h), 0.0)
-    grad = (dw / r)[..., None] * rij
+    grad = jnp.where(apart, dw / jnp.where(apart, r, 1.0), 0.0)[..., None] * rij
     return Pairs(nbrs.idx, valid, rij, r, w, dw, grad, kernel.w(jnp.zeros((), pos.dtype), h), jnp.asarray(h))
 
 

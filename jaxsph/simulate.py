@@ -145,6 +145,7 @@ class Result:
     potential: np.ndarray | None = None  # fluid potential energy sum m g y per frame [J/m]
     fluid_count: np.ndarray | None = None  # live fluid particles per frame
     fluid_mass: np.ndarray | None = None  # fluid mass per frame [kg/m]
+    guarded: bool = False  # the wall guard was on (``step.Physics.walls``)
 
     @property
     def n_steps(self) -> int:
@@ -185,19 +186,27 @@ class Result:
 
     def fluid_over_walls(self) -> int:
         """Spray that went over the top of the tank walls (open tank): removed particles that left the
-        grid above the wall top, and live ones beyond a wall face above it at the end."""
+        grid above the wall top, and live ones beyond a wall face above it at the end. With the wall
+        guard on (``guarded``, the default) fluid cannot cross a wall row below its top, so every fluid
+        particle found beyond one, or removed, came over the top (e.g. fell beside the tank)."""
         if self.state is None:
             return 0
         P, s = self.state.particles, self.scene
         f = np.asarray(P.kind) == FLUID
         x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
         h = 0.5 * s.dr
-        airborne = int(np.sum(((x < -h) | (x > s.length + h)) & (y > s.tank[1])))
-        return airborne + int(np.sum(self.removed_exits()[:, 1] > s.tank[1]))
+        beyond = (x < -h) | (x > s.length + h)
+        exits = self.removed_exits()
+        if self.guarded:
+            return int(np.sum(beyond)) + len(exits)
+        return int(np.sum(beyond & (y > s.tank[1]))) + int(np.sum(exits[:, 1] > s.tank[1]))
 
     def fluid_through_walls(self) -> int:
         """Fluid that crossed a wall or the floor: beyond a face below the wall top at the end, or removed
-        below the wall top (conservative: spray that went over a wall and fell beside it counts too)."""
+        below the wall top (without the wall guard; conservative: spray that went over a wall and fell
+        beside it counts too). 0 with the guard on: it stops such crossings (``notes``, ``wall_stops``)."""
+        if self.guarded:
+            return 0
         return self.fluid_outside_tank() + int(np.sum(self.removed_exits()[:, 1] <= self.scene.tank[1]))
 
     def cg_stats(self) -> dict:
@@ -381,7 +390,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
                             "kernel_weight": float(params.kernel_weight)}, dt, n_sub, t,
                     arr[:, 0], arr[:, 1], arr[:, 2], steps, snapshots, compile_s, runtime, grid, notes,
                     state, completed=error is None, kinetic=arr[:, 3], potential=arr[:, 4],
-                    fluid_count=arr[:, 5].astype(int), fluid_mass=arr[:, 6])
+                    fluid_count=arr[:, 5].astype(int), fluid_mass=arr[:, 6], guarded=physics.walls is not None)
     if error:
         result.notes.append("stopped: " + error)
         raise SimulationError(error, result)

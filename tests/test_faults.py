@@ -46,13 +46,17 @@ def test_fluid_leaving_the_domain_is_removed_and_reported():
     assert removed > 0 and any("left the domain" in n for n in r.notes)
     assert r.summary()["fluid_removed"] == removed
     assert r.fluid_count[0] - r.fluid_count[-1] == removed
-    # they left below the wall top: counted (conservatively) as fluid through a wall, not as spray
-    assert r.fluid_through_walls() == removed and r.fluid_over_walls() == 0
+    # they left below the wall top: without the wall guard that counts (conservatively) as fluid
+    # through a wall, not as spray
+    import dataclasses
+
+    unguarded = dataclasses.replace(r, guarded=False)
+    assert unguarded.fluid_through_walls() == removed and unguarded.fluid_over_walls() == 0
 
 
 def test_spray_over_the_walls_is_told_apart_from_fluid_through_a_wall():
-    """The tank is open: fluid thrown over the top of a wall is spray (counted, not a fault); fluid
-    beyond a wall face below its top, or removed below it, went through the wall."""
+    """The tank is open: fluid thrown over the top of a wall is spray (counted, not a fault). Without
+    the wall guard, fluid beyond a wall face below its top, or removed below it, went through the wall."""
     import dataclasses
 
     import equinox as eqx
@@ -71,11 +75,16 @@ def test_spray_over_the_walls_is_told_apart_from_fluid_through_a_wall():
     pos[f[2]], kind[f[2]] = (-0.05, top + 0.1), PAD  # removed above the wall top
     pos[f[3]], kind[f[3]] = (L + 0.05, 0.02), PAD  # removed below it
     moved = eqx.tree_at(lambda q: (q.pos, q.kind), P, (pos, kind))
-    r2 = dataclasses.replace(r, state=State(moved, r.state.t))
+    r2 = dataclasses.replace(r, state=State(moved, r.state.t), guarded=False)
     assert r2.fluid_outside_tank() == 1
     assert r2.fluid_over_walls() == 2 and r2.fluid_through_walls() == 2
     s = r2.summary()
     assert s["fluid_over_walls"] == 2 and s["fluid_through_walls"] == 2
+    # with the wall guard on (the default) nothing crosses a wall row below its top, so all four
+    # came over the walls
+    assert r.guarded
+    r3 = dataclasses.replace(r2, guarded=True)
+    assert r3.fluid_over_walls() == 4 and r3.fluid_through_walls() == 0
 
 
 def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_fluid_step():
