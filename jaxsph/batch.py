@@ -65,7 +65,8 @@ class BatchResult:
 def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, batched: bool = True,
                  progress: bool = False, **physics_kw) -> BatchResult:
     """Run ``scene_fn(dr=d)`` for every ``d`` in ``drs`` to ``t_end``, batched with ``jax.vmap`` (or one
-    after the other with ``batched=False``), with a common capacity, grid and time step."""
+    after the other with ``batched=False``), with a common capacity, grid and time step. The wall guard
+    (``step.Physics.walls``) is off: its wall lines depend on the spacing."""
     drs = [float(d) for d in drs]
     if len(drs) < 1 or min(drs) <= 0:
         raise ValueError(f"drs: need at least one positive spacing, got {drs!r}")
@@ -77,7 +78,9 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     g = coarse.grid(t_end)
     hi = tuple(o + g.cell * n for o, n in zip(g.origin, g.shape))
     grid = make_grid(g.origin, hi, g.cell, fine.dr)
-    physics = physics_for(fine, **physics_kw)
+    # the wall guard's lines differ from member to member (each spacing has its own wall rows), and
+    # Physics is shared: batched runs go without it (``step.Physics.walls``)
+    physics = physics_for(fine, **{"walls": None, **physics_kw})
     step = make_step(physics, grid, dt)
     params = [Params(s.h_ratio * s.dr / fine.dr, s.nu) for s in scenes]
     states = [with_neighbours(State(s.particles(s.h_ratio, cap), jnp.zeros(())), physics, grid, p)

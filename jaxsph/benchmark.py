@@ -76,6 +76,8 @@ def _run_record(result, runtimes) -> dict:
         "density_error_max": s["density_error_max"],
         "density_error_mean_max": float(np.max(result.steps["density_error_mean"])),
         "front_mre": _front_mre(result), "completed": s["completed"], "notes": s["notes"],
+        "fluid_removed": s["fluid_removed"], "fluid_over_walls": s["fluid_over_walls"],
+        "wall_stops": s["fluid_wall_stops"],
     }
 
 
@@ -314,14 +316,16 @@ def _markdown(res: dict) -> str:
     if res.get("runs"):
         out.append(f"## Runs to the standard end times (median of {res['repeats']})\n")
         out.append("| case | dr | particles | steps | run s | compile s | ms/step | particle-steps/s | CG median/max "
-                   "| max mean \\|drho\\|/rho0 % | max local compression % | front MRE % |")
-        out.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+                   "| max mean \\|drho\\|/rho0 % | max local compression % | front MRE % | removed / over walls "
+                   "/ wall stops |")
+        out.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in res["runs"]:
             out.append(f"| {r['scene']} | {r['dr']:g} | {r['particles']} | {r['steps']} | {r['runtime_s']:.1f} | "
                        f"{r['compile_s']:.1f} | {r['ms_per_step']:.1f} | {r['particle_steps_per_s']:.3g} | "
                        f"{r['cg_median']:.0f}/{r['cg_max']} | {100 * r['density_error_mean_max']:.2f} | "
                        f"{100 * r['density_error_max']:.1f} | "
-                       f"{'-' if r['front_mre'] is None else format(r['front_mre'], '.2f')} |")
+                       f"{'-' if r['front_mre'] is None else format(r['front_mre'], '.2f')} | "
+                       f"{r.get('fluid_removed', '-')} / {r.get('fluid_over_walls', '-')} / {r.get('wall_stops', '-')} |")
     b = res.get("breakdown")
     if b:
         out.append(f"\n## One step of {b['scene']}, dr = {b['dr']:g}, at t = {b['t_state']} s ({b['particles']} particles; "

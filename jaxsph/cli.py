@@ -39,13 +39,14 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--gate-speed", type=float, default=None,
                    help="gate lifting speed [m/s] (default: none for dam-break, 0.86 for cruchaga)")
     r.add_argument("--nu", type=float, default=None, help="kinematic viscosity [m^2/s] (0: inviscid)")
-    r.add_argument("--cfl", type=float, default=0.2, help="Courant number of the time-step rule (allowed 0.15-0.35; 0.1-0.35 with "
-                   "--ppe-source continuity)")
+    r.add_argument("--cfl", type=float, default=0.2,
+                   help="Courant number of the time-step rule (allowed 0.15-0.35; 0.1-0.35 with --ppe-source "
+                        "continuity)")
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default="paper",
                    help="PPE right-hand side: the paper's density-invariant eq. (14) on the summation "
                         "density; the mixed velocity-divergence + relaxed (0.05) density source; or eq. (14) "
                         "on the continuity density plus 0.3 of the summation density's compression (no "
-                        "free-surface artefact, stable at small time steps)")
+                        "free-surface artefact, stable down to CFL 0.1)")
     r.add_argument("--preconditioner", choices=("two-level", "jacobi"), default="two-level",
                    help="PPE preconditioner: Jacobi plus an aggregate coarse correction, or Jacobi only")
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
@@ -182,9 +183,11 @@ def run(args) -> int:
         (f"height at x={scene.gauge_x}", f"{summary['height_gauge'][-1]:.4f} m at t_end (no public data)")
         if scene.gauge_x is not None else ("height gauge", "-"),
     ]
-    rows.append(("fluid lost", f"{summary['fluid_removed']} removed (left the domain), "
+    rows.append(("fluid lost", f"{summary['fluid_removed']} removed (left the grid; "
+                               f"{summary['fluid_removed_above_grid']} through its top), "
+                               f"{summary['fluid_over_walls']} in all went over the walls, "
                                f"{summary['fluid_through_walls']} through a wall or the floor, "
-                               f"{summary['fluid_over_walls']} over the wall top"))
+                               f"{summary['fluid_wall_stops']} wall-guard stops"))
     for e in summary["errors"]:
         tag = "" if e["experimental"] else " [numerical MPS]"
         rows.append((f"{e['quantity']} vs {e['file']}{tag}",

@@ -114,6 +114,11 @@ class Scene:
         return self.tank_cells[0] * self.dr
 
     @property
+    def wall_top(self) -> float:
+        """Height of the top face of the tank walls on the lattice [m] (``tank[1]`` rounded to rows)."""
+        return self.tank_cells[1] * self.dr
+
+    @property
     def velocity_scale(self) -> float:
         """Largest expected fluid speed: ``2 sqrt(g H)`` (Ritter front speed). A gate's own speed bounds
         the time step separately (``step.time_step``)."""

@@ -71,8 +71,7 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
         while math.ceil((hi[0] - lo[0]) / size) * math.ceil((hi[1] - lo[1]) / size) > COARSE_MAX_BOXES:
             size *= 1.1
         boxes = make_aggregates(lo, hi, size)
-    kw.setdefault("walls", (-0.5 * scene.dr, scene.length + 0.5 * scene.dr, -0.5 * scene.dr,
-                            scene.tank_cells[1] * scene.dr))
+    kw.setdefault("walls", (-0.5 * scene.dr, scene.length + 0.5 * scene.dr, -0.5 * scene.dr, scene.wall_top))
     return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
                    moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
 
@@ -171,7 +170,7 @@ class Result:
         f = np.asarray(P.kind) == FLUID
         x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
         h = 0.5 * s.dr if tolerance is None else tolerance
-        return int(np.sum((((x < -h) | (x > s.length + h)) & (y <= s.tank[1])) | (y < -h)))
+        return int(np.sum((((x < -h) | (x > s.length + h)) & (y <= s.wall_top)) | (y < -h)))
 
     def removed_exits(self) -> np.ndarray:
         """``(m, 2)`` where the fluid particles removed during the run left the neighbour grid (a removed
@@ -187,8 +186,8 @@ class Result:
     def fluid_over_walls(self) -> int:
         """Spray that went over the top of the tank walls (open tank): removed particles that left the
         grid above the wall top, and live ones beyond a wall face above it at the end. With the wall
-        guard on (``guarded``, the default) fluid cannot cross a wall row below its top, so every fluid
-        particle found beyond one, or removed, came over the top (e.g. fell beside the tank)."""
+        guard on (``guarded``, the default) fluid cannot cross a wall row from inside below its top,
+        so fluid found beyond one, or removed below the top (beside the tank), came over the top too."""
         if self.state is None:
             return 0
         P, s = self.state.particles, self.scene
@@ -197,17 +196,23 @@ class Result:
         h = 0.5 * s.dr
         beyond = (x < -h) | (x > s.length + h)
         exits = self.removed_exits()
-        if self.guarded:
-            return int(np.sum(beyond)) + len(exits)
-        return int(np.sum(beyond & (y > s.tank[1]))) + int(np.sum(exits[:, 1] > s.tank[1]))
+        if not self.guarded:
+            beyond, exits = beyond & (y > s.wall_top), exits[exits[:, 1] > s.wall_top]
+        return int(np.sum(beyond)) + len(exits)
 
     def fluid_through_walls(self) -> int:
-        """Fluid that crossed a wall or the floor: beyond a face below the wall top at the end, or removed
-        below the wall top (without the wall guard; conservative: spray that went over a wall and fell
-        beside it counts too). 0 with the guard on: it stops such crossings (``notes``, ``wall_stops``)."""
+        """Without the wall guard: fluid beyond a wall face below the wall top at the end, or removed below
+        the wall top (conservative: spray that fell beside the tank counts too). With the guard, fluid
+        cannot get there through a wall; the guard's own count is ``steps["wall_stops"]``."""
         if self.guarded:
             return 0
-        return self.fluid_outside_tank() + int(np.sum(self.removed_exits()[:, 1] <= self.scene.tank[1]))
+        return self.fluid_outside_tank() + int(np.sum(self.removed_exits()[:, 1] <= self.scene.wall_top))
+
+    def removed_above_grid(self) -> int:
+        """Removed particles that left through the top of the neighbour grid (``Scene.grid``: the wall top
+        plus three column heights), i.e. thrown far above the tank."""
+        top = self.grid.origin[1] + self.grid.cell * self.grid.shape[1]
+        return int(np.sum(self.removed_exits()[:, 1] >= top - 0.5 * self.scene.dr))
 
     def cg_stats(self) -> dict:
         it = self.steps["cg_iterations"]
@@ -235,6 +240,7 @@ class Result:
             "fluid_outside_tank": self.fluid_outside_tank(),
             "fluid_wall_stops": int(np.sum(self.steps["wall_stops"])) if "wall_stops" in self.steps else 0,
             "fluid_over_walls": self.fluid_over_walls(), "fluid_through_walls": self.fluid_through_walls(),
+            "fluid_removed_above_grid": self.removed_above_grid(),
             "completed": self.completed, "notes": self.notes,
             "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
             "height_gauge": self.height_gauge.tolist(), "errors": self.errors(),
@@ -252,7 +258,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
              dt_out: float = 0.005, cfl: float = 0.2, capacity: int | None = None,
              grid: Grid | None = None, snapshot_times=None, progress: bool = True,
              max_regrow: int = 8, dtype=None, strict: bool = False, carry_neighbours: bool = True,
-             **physics_kw) -> Result:
+             check_cfl: bool = True, **physics_kw) -> Result:
     """Run ``scene`` to ``t_end`` (default: the scene's) and return a ``Result``.
 
     Args:
@@ -264,6 +270,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         snapshot_times: times [s] at which to keep the particles (default: 4 evenly spaced).
         strict: stop with ``SimulationError`` at the first frame in which a CG solve did not converge
             (default: carry on, count the unconverged steps in ``notes`` and ``steps.csv``).
+        check_cfl: reject a ``cfl`` outside ``CFL_RANGE`` (``False``: only for measuring why the range
+            is what it is, as the stability suite's probe rows do).
         carry_neighbours: a viscous step reuses the previous step's neighbour list for its viscous
             term (``State.neighbours``: one search per step instead of two; the same results).
         physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta``, ``relaxation``, ``surface_gradient``
@@ -277,6 +285,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         raise ValueError(f"t_end: must be > 0 s, got {t_end!r}")
     source = physics_kw.get("source", "density")
     lo, hi = CFL_RANGE.get(source, CFL_RANGE["density"])
+    if not check_cfl:
+        lo, hi = 1e-3, 1.0
     if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
         raise ValueError(f"cfl: {cfl!r} outside the allowed range [{lo}, {hi}] for the PPE source {source!r} "
                          f"(the stability suite: above {hi} particles are pushed through a wall at the impact, "
@@ -315,6 +325,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     series, infos = [np.asarray(diagnostics(state.particles, scene)).tolist()], []
     snapshots = [snap(state)] if 0 in snap_frames else []
     runtime, regrows, done, error = 0.0, 0, 0, None
+    stops = [0, math.inf, -math.inf]  # wall-guard stops: count, first and last time
     report_every = max(1, n_frames // 10)
     while done < n_frames:
         t0 = time.perf_counter()
@@ -359,9 +370,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
                      f"{float(info.cg_residual[k]):.2e} > tol {physics.tol:g} (strict mode)")
             break
         if info.wall_stops.any():
-            k = int(np.argmax(info.wall_stops > 0))
-            notes.append(f"{int(info.wall_stops.sum())} fluid particle(s) reached a wall row near t = "
-                         f"{float(state.t) + (k + 1) * dt:.4f} s and were stopped at the wall face")
+            ts = float(state.t) + (np.nonzero(info.wall_stops)[0] + 1) * dt
+            stops = [stops[0] + int(info.wall_stops.sum()), min(stops[1], ts[0]), max(stops[2], ts[-1])]
         if info.removed.any():
             k = int(np.argmax(info.removed > 0))
             notes.append(f"{int(info.removed.sum())} fluid particle(s) left the domain (thrown out of the "
@@ -377,6 +387,9 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
             _progress(f"[jaxsph] t = {float(state.t):.3f}/{n_frames * n_sub * dt:.3f} s  step {done * n_sub}/"
                       f"{n_frames * n_sub}  CG {int(np.median(it))} it (max {int(it.max())})  "
                       f"{runtime:.1f} s")
+    if stops[0]:
+        notes.append(f"{stops[0]} time(s) a fluid particle reached a wall row (t = {stops[1]:.4f} to "
+                     f"{stops[2]:.4f} s) and was stopped at the wall face (the wall guard, step.Physics.walls)")
     unconverged = int(sum(int((~i.cg_converged).sum()) for i in infos))
     if unconverged:
         notes.append(f"CG did not reach tol in {unconverged} steps (see steps.csv: cg_residual)")

@@ -9,7 +9,9 @@ top of the open tank's walls is counted, not a failure), every CG solve converge
 (``max E(t) - E(0)`` at most 0.1 % of the initial potential energy ``sum m g y`` above the tank floor):
 the projection and the free-surface condition only remove energy, so a gain is a numerical instability.
 A tank at rest must also stay at rest (displacement and velocity bounds of its own). "wall stops"
-counts the particle-steps in which the wall guard (``step.Physics.walls``) stopped fluid at a wall face.
+counts the particle-steps in which the wall guard (``step.Physics.walls``) stopped fluid at a wall face
+(shown next to "stable": the guard keeps such a run bounded, but the pressure alone did not). Rows named
+"probe: ..." run time steps that ``simulate`` rejects, with its range check off, to show why it does.
 """
 
 from __future__ import annotations
@@ -63,6 +65,11 @@ def _cases(quick: bool) -> list[Case]:
     for cfl in ((0.1,) if quick else (0.05, 0.1)):
         c.append(Case(f"cfl {cfl:g} continuity", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl, **CONTINUITY},
                       what="small time step, PPE source on the continuity density"))
+    if not quick:  # why the enforced range is what it is: the rejected time steps, run with the check off
+        for cfl, kw in ((0.05, {}), (0.1, {}), (0.5, {}), (0.05, CONTINUITY)):
+            name = f"probe: cfl {cfl:g}" + (" continuity" if kw else "")
+            c.append(Case(name, "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl, "check_cfl": False, **kw},
+                          what="outside the enforced CFL range, range check off (not a user setting)"))
     c.append(Case("cfl 1.0", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 1.0}, what="above the enforced limit"))
     for nu in ((1e-6, 1e-1) if quick else (1e-6, 1e-4, 1e-2, 1e-1)):
         c.append(Case(f"nu {nu:g}", "koshizuka-oka", {"dr": dr, "nu": nu}, t1,
@@ -136,6 +143,8 @@ def run_case(case: Case, progress: bool = False) -> dict:
         if rest["pressure_rms"] >= 0.01:
             problems.append(f"pressure {rest['pressure_rms'] * 100:.2f} % RMS off rho g (H - y) (bound 1 %)")
     rec["status"] = "stable" if not problems else ("error: " if failed else "unstable: ") + "; ".join(problems)
+    if rec["status"] == "stable" and rec["wall_stops"]:
+        rec["status"] += f" ({rec['wall_stops']} wall stops)"
     rec["_result"] = r
     return rec
 
@@ -251,7 +260,8 @@ def run_from_args(args) -> int:
     if args.only:
         cases = [c for c in cases if args.only in c.name]
     recs = run_suite(cases, args.out, progress=lambda m: print(m, flush=True))
-    return 0 if all(r["status"] == "stable" or r["status"].startswith("error") for r in recs) else 1
+    ok = [r["status"].startswith(("stable", "error")) for r in recs if not r["case"].startswith("probe")]
+    return 0 if all(ok) else 1
 
 
 def main(argv=None) -> int:

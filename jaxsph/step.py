@@ -20,6 +20,7 @@ import math
 
 import equinox as eqx
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
@@ -106,7 +107,8 @@ class Physics(eqx.Module):
     source: str = eqx.field(static=True, default="density")
     relaxation: float | None = eqx.field(static=True, default=None)
     dry_walls: bool = eqx.field(static=True, default=False)
-    walls: tuple[float, float, float, float] | None = eqx.field(static=True, default=None)
+    walls: tuple[float, float, float, float] | None = eqx.field(
+        static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
 
     def __check_init__(self):
         if self.source not in SOURCES:
@@ -149,7 +151,8 @@ class State(eqx.Module):
     list instead of searching again: ``r_t - r*_{t-1} = -(g + nu lap u + grad p / rho) dt^2 / 2`` is
     O(dt^2) (``g dt^2`` = 4e-7 m = 1.4e-4 dr for a particle at rest in case 1 at dr = 0.003), so only
     pairs at the very edge of the support, where W and W' vanish, can differ. The step returns the list
-    it built at ``r*`` for the next step (without the particles it removed).
+    it built at ``r*`` for the next step (without the particles it removed), or a list built at
+    ``r_{t+1}`` in a step where the wall guard moved a particle (``Physics.walls``).
     """
 
     particles: Particles
@@ -337,6 +340,9 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         )
         if carried:  # the particles removed in this step leave the list with them
             nb = eqx.tree_at(lambda q: q.idx, nb, jnp.where(gather(gone, nb.idx), P.capacity, nb.idx))
+            if physics.walls is not None:  # a stopped particle moved O(u dt), not O(dt^2), from r*
+                nb = lax.cond(stops > 0, lambda: build_neighbours(pos_new, kind_new != PAD, radius, grid),
+                              lambda: nb)
         return State(new, state.t + dt, nb if carried else None), info
 
     return step
@@ -344,13 +350,15 @@ def make_step(physics: Physics, grid: Grid, dt: float):
 
 def _stop_at_walls(walls, half, fluid, pos_old, pos, vel):
     """Fluid crossing a wall row of a rectangular tank in this step is put back at the wall's inner face
-    (``half`` = dr/2 inside the row) without its velocity into the wall. Returns ``(pos, vel, count)``."""
+    (``half`` = dr/2 inside the row) without its velocity into the wall. Only particles that started the
+    step between the side walls' rows are guarded: spray that went over a wall and falls beside the
+    tank is left alone (it leaves the grid). Returns ``(pos, vel, count)``."""
     xl, xr, yf, top = walls
     x, y, ux, uy = pos[:, 0], pos[:, 1], vel[:, 0], vel[:, 1]
     was_in = fluid & (pos_old[:, 0] >= xl) & (pos_old[:, 0] <= xr)  # not spray already beside the tank
     left = was_in & (y <= top) & (x < xl)
     right = was_in & (y <= top) & (x > xr)
-    floor = fluid & (pos_old[:, 1] >= yf) & (y < yf)
+    floor = was_in & (pos_old[:, 1] >= yf) & (y < yf)
     x = jnp.where(left, xl + half, jnp.where(right, xr - half, x))
     ux = jnp.where(left, jnp.maximum(ux, 0.0), jnp.where(right, jnp.minimum(ux, 0.0), ux))
     y = jnp.where(floor, yf + half, y)

@@ -37,6 +37,7 @@ def test_short_dam_break_conserves_mass_and_stays_in_tank():
     np.testing.assert_array_equal(np.asarray(P.mass), np.asarray(P0.mass))  # mass is carried exactly
     np.testing.assert_array_equal(np.asarray(P.kind), np.asarray(P0.kind))  # nobody changes kind
     assert r.fluid_outside_tank(tolerance=0.0) == 0  # no centre beyond a wall face
+    assert int(np.sum(r.steps["wall_stops"])) == 0  # ... held there by the pressure, not by the wall guard
     assert int(np.sum(r.steps["removed"])) == 0
     assert np.all(np.isfinite(np.asarray(P.pos)))
     assert r.cg_stats()["unconverged_steps"] == 0
@@ -52,8 +53,9 @@ def test_case1_front_against_koshizuka_oka():
     assert e["n_points"] == 9
     assert e["mre"] <= 20.41
     assert e["mre"] <= 12.0  # our own bound, a margin over the measured value
-    # through the impact on the right wall (t ~ 0.27 s) no fluid particle crosses a wall row
-    assert r.fluid_outside_tank() == 0
+    # through the impact on the right wall (t ~ 0.27 s) no fluid particle reaches a wall row (the wall
+    # guard, which would stop it there, never acts)
+    assert r.fluid_outside_tank() == 0 and int(np.sum(r.steps["wall_stops"])) == 0
 
 
 @pytest.mark.parametrize("nu", [0.0, 1e-6])
@@ -80,7 +82,9 @@ def test_padding_does_not_change_results():
                                rtol=1e-12, atol=1e-15)
 
 
-def _primitives(scene, carried=False):
+def _primitives(scene, carried=False, skip_cond=False):
+    """Primitive names in the step's jaxpr (``skip_cond``: not inside ``lax.cond`` branches, which run
+    only when their predicate holds)."""
     from jaxsph import with_neighbours
 
     physics = physics_for(scene)
@@ -94,6 +98,8 @@ def _primitives(scene, carried=False):
     def walk(j):
         for e in j.eqns:
             names.append(e.primitive.name)
+            if skip_cond and e.primitive.name == "cond":
+                continue
             for v in e.params.values():
                 for sub in v if isinstance(v, (list, tuple)) else [v]:
                     if hasattr(sub, "jaxpr"):
@@ -112,8 +118,10 @@ def test_scene_computes_only_what_it_needs():
     gate = _primitives(dam_break(**base, nu=0.0, gate_speed=0.5))
     # an inviscid step has one neighbour search (one argsort) instead of two and fewer operations
     assert viscous.count("sort") == 2 * inviscid.count("sort") > 0
-    # ... and one when it carries the previous step's list (State.neighbours)
-    assert _primitives(dam_break(**base, nu=1e-6), carried=True).count("sort") == inviscid.count("sort")
+    # ... and one when it carries the previous step's list (State.neighbours); the list is rebuilt only
+    # in a step where the wall guard moved a particle (inside a lax.cond)
+    carried = _primitives(dam_break(**base, nu=1e-6), carried=True, skip_cond=True)
+    assert carried.count("sort") == inviscid.count("sort") and "cond" in carried
     assert len(inviscid) < len(viscous)
     # without a gate, no moving-wall update: the gate step reads the `moving` mask, the other does not
     assert len(gate) > len(inviscid)
@@ -128,6 +136,8 @@ def test_mixed_source_case1_is_bounded():
     assert e["mre"] <= 12.0
     assert float(np.max(r.steps["cfl"])) < 0.5
     assert r.fluid_outside_tank() == 0 and int(np.sum(r.steps["removed"])) == 0
+    # the wall guard acts a few times at the impact (measured: 3 stops; never with the paper's source)
+    assert int(np.sum(r.steps["wall_stops"])) <= 6
 
 
 def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():

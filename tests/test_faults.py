@@ -80,11 +80,10 @@ def test_spray_over_the_walls_is_told_apart_from_fluid_through_a_wall():
     assert r2.fluid_over_walls() == 2 and r2.fluid_through_walls() == 2
     s = r2.summary()
     assert s["fluid_over_walls"] == 2 and s["fluid_through_walls"] == 2
-    # with the wall guard on (the default) nothing crosses a wall row below its top, so all four
-    # came over the walls
+    # with the wall guard on (the default) nothing crosses a wall row from inside below its top, so all
+    # four came over the walls
     assert r.guarded
-    r3 = dataclasses.replace(r2, guarded=True)
-    assert r3.fluid_over_walls() == 4 and r3.fluid_through_walls() == 0
+    assert dataclasses.replace(r2, guarded=True).fluid_over_walls() == 4
 
 
 def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_fluid_step():
@@ -94,9 +93,13 @@ def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_flui
     for cfl in (0.1, 0.5):
         with pytest.raises(ValueError, match=r"cfl: .* outside the allowed range \[0.15, 0.35\] for the PPE source 'density'"):
             simulate(dam_break(**SMALL), progress=False, t_end=0.02, cfl=cfl)
-    assert CFL_RANGE["continuity"][0] == 0.1
-    r = simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=0.1, source="continuity", relaxation=0.3)
+    lo = CFL_RANGE["continuity"][0]
+    r = simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=lo, source="continuity", relaxation=0.3)
     assert r.completed
+    with pytest.raises(ValueError, match="for the PPE source 'continuity'"):
+        simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=0.5 * lo, source="continuity", relaxation=0.3)
+    # the stability suite's probes measure outside the range with the check off
+    assert simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=0.5, check_cfl=False).completed
     h = 0.012
     assert time_step(h, 2.0, 0.0, False, 0.2, wall_speed=1.0) == 0.2 * h / 2.0  # a slow gate: the fluid rules
     assert time_step(h, 2.0, 0.0, False, 0.2, wall_speed=50.0) == 0.5 * h / 50.0  # a very fast one: its own bound
@@ -160,3 +163,9 @@ def test_fluid_driven_at_a_wall_is_stopped_at_its_face_and_counted():
     (x, _), (ux, _), stops = out["default"]
     assert stops == 1 and x == pytest.approx(L) and ux <= 0.0
     assert out[None][0][0] > L + 0.5 * scene.dr and out[None][2] == 0
+    # spray that went over a wall and falls beside the tank is not guarded: it drops below the floor row
+    pos[i], vel[i] = (L + 3 * scene.dr, 0.0), (0.0, -30.0)
+    P = eqx.tree_at(lambda q: (q.pos, q.vel), P, (jnp.asarray(pos), jnp.asarray(vel)))
+    step = jax.jit(make_step(physics_for(scene), scene.grid(), dt))
+    state, info = step(State(P, jnp.zeros(())), Params(scene.h_ratio, 0.0))
+    assert int(info.wall_stops) == 0 and float(state.particles.pos[i, 1]) < -0.5 * scene.dr
