@@ -29,11 +29,11 @@ from .step import Params, Physics, State, make_step, n_substeps, time_step, with
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES"]
 
 #: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
-#: ``step.time_step``), from the stability suite on case 1 at dr = 0.008. Above 0.35 a particle is
-#: pushed through the right wall at the impact (CFL 0.5). Below 0.15 the paper's source, whose
-#: free-surface artefact grows like 1/dt^2, gains energy (4.7 % of the initial potential energy at
-#: 0.1, 631 % and 69 particles lost at 0.05); the continuity source is stable at 0.1 and gains 9.3 %
-#: at 0.05.
+#: ``step.time_step``), from the stability suite on case 1 at dr = 0.008 (its "probe" rows run the
+#: rejected values). At 0.5 particles reach the right wall's rows at the impact (the wall guard stops
+#: 2). Below 0.15 the paper's source, whose free-surface artefact grows like 1/dt^2, gains energy
+#: (4.1 % of the initial potential energy at 0.1; at 0.05, 146 % and non-finite values at t = 0.21 s);
+#: the continuity source is stable at 0.1 and gains 9.3 % at 0.05.
 CFL_RANGE = {"density": (0.15, 0.35), "mixed": (0.15, 0.35), "continuity": (0.1, 0.35)}
 CFL_MAX = max(hi for _, hi in CFL_RANGE.values())
 
