@@ -150,6 +150,11 @@ class Result:
     def n_steps(self) -> int:
         return int(len(self.steps["cg_iterations"]))
 
+    @property
+    def wall_stops(self) -> int:
+        """Times the wall guard stopped a fluid particle at a wall face (``step.Physics.walls``)."""
+        return int(np.sum(self.steps["wall_stops"])) if "wall_stops" in self.steps else 0
+
     def errors(self) -> list[dict]:
         """Errors against every data file that applies to the scene (see ``diagnostics.compare``)."""
         out = []
@@ -160,28 +165,33 @@ class Result:
                 out.append(e)
         return out
 
+    def _fluid_beyond_faces(self, tolerance: float):
+        """Live fluid: ``(beyond, y)``, whether each centre lies more than ``tolerance`` beyond a side
+        wall's face, and its height."""
+        P, s = self.state.particles, self.scene
+        f = np.asarray(P.kind) == FLUID
+        x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
+        return (x < -tolerance) | (x > s.length + tolerance), y
+
     def fluid_outside_tank(self, tolerance: float | None = None) -> int:
         """Fluid particles whose centre lies beyond a wall face by more than ``tolerance`` (default
         ``dr/2``: beyond the wall row, i.e. through a wall) below the wall top at the end of the run.
         Spray above the wall top is counted by ``fluid_over_walls``."""
         if self.state is None:
             return 0
-        P, s = self.state.particles, self.scene
-        f = np.asarray(P.kind) == FLUID
-        x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
-        h = 0.5 * s.dr if tolerance is None else tolerance
-        return int(np.sum((((x < -h) | (x > s.length + h)) & (y <= s.wall_top)) | (y < -h)))
+        h = 0.5 * self.scene.dr if tolerance is None else tolerance
+        beyond, y = self._fluid_beyond_faces(h)
+        return int(np.sum((beyond & (y <= self.scene.wall_top)) | (y < -h)))
 
     def removed_exits(self) -> np.ndarray:
-        """``(m, 2)`` where the fluid particles removed during the run left the neighbour grid (a removed
-        particle becomes padding and keeps that position)."""
+        """``(m, 2)`` where the fluid particles removed during the run left the neighbour grid: a removed
+        particle becomes padding and keeps that position and its own index in ``wall_of`` (padding rows
+        of the capacity have ``wall_of = n``)."""
         if self.state is None:
             return np.zeros((0, 2))
-        kind0 = self.scene.lattice()[1]
-        m = len(kind0)
         P = self.state.particles
-        gone = (kind0 == FLUID) & (np.asarray(P.kind)[:m] == PAD)
-        return np.asarray(P.pos)[:m][gone]
+        gone = (np.asarray(P.kind) == PAD) & (np.asarray(P.wall_of) < P.capacity)
+        return np.asarray(P.pos)[gone]
 
     def fluid_over_walls(self) -> int:
         """Spray that went over the top of the tank walls (open tank): removed particles that left the
@@ -190,14 +200,11 @@ class Result:
         so fluid found beyond one, or removed below the top (beside the tank), came over the top too."""
         if self.state is None:
             return 0
-        P, s = self.state.particles, self.scene
-        f = np.asarray(P.kind) == FLUID
-        x, y = np.asarray(P.pos)[f, 0], np.asarray(P.pos)[f, 1]
-        h = 0.5 * s.dr
-        beyond = (x < -h) | (x > s.length + h)
+        top = self.scene.wall_top
+        beyond, y = self._fluid_beyond_faces(0.5 * self.scene.dr)
         exits = self.removed_exits()
         if not self.guarded:
-            beyond, exits = beyond & (y > s.wall_top), exits[exits[:, 1] > s.wall_top]
+            beyond, exits = beyond & (y > top), exits[exits[:, 1] > top]
         return int(np.sum(beyond)) + len(exits)
 
     def fluid_through_walls(self) -> int:
@@ -238,7 +245,7 @@ class Result:
             "grid": {"cell_capacity": self.grid.cell_capacity, "max_neighbours": self.grid.max_neighbours},
             "fluid_removed": int(np.sum(self.steps["removed"])) if "removed" in self.steps else 0,
             "fluid_outside_tank": self.fluid_outside_tank(),
-            "fluid_wall_stops": int(np.sum(self.steps["wall_stops"])) if "wall_stops" in self.steps else 0,
+            "fluid_wall_stops": self.wall_stops,
             "fluid_over_walls": self.fluid_over_walls(), "fluid_through_walls": self.fluid_through_walls(),
             "fluid_removed_above_grid": self.removed_above_grid(),
             "completed": self.completed, "notes": self.notes,

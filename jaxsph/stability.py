@@ -182,7 +182,7 @@ def _record(r) -> dict:
         "fluid_count": [int(r.fluid_count[0]), int(r.fluid_count[-1])],
         "fluid_mass": [float(r.fluid_mass[0]), float(r.fluid_mass[-1])],
         "fluid_lost": r.fluid_through_walls(), "fluid_over_walls": r.fluid_over_walls(),
-        "wall_stops": int(np.sum(r.steps["wall_stops"])) if "wall_stops" in r.steps else 0,
+        "wall_stops": r.wall_stops,
         "cg_median": cg["median"], "cg_max": cg["max"], "cg_max_residual": cg["max_residual"],
         "cg_unconverged_steps": cg["unconverged_steps"], "cfl_max": float(np.max(r.steps["cfl"], initial=0.0)),
         "front_final": float(r.front[-1]),
