@@ -12,8 +12,10 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 __all__ = ["Grid", "Neighbours", "build_neighbours", "brute_force_neighbours", "make_grid"]
@@ -60,7 +62,10 @@ def make_grid(lo, hi, radius: float, dr: float, cell_capacity: int | None = None
     if cell_capacity is None:
         cell_capacity = int(math.ceil(per_cell * 1.25)) + 2
     if max_neighbours is None:
-        max_neighbours = int(math.ceil(math.pi * per_cell * 1.4)) + 4
+        # the lattice has pi (radius/dr)^2 particles in a support; case 1 at dr = 0.003 and at dr = 0.008 run
+        # through the impact to t = 1.5 s never had more than 1.22 times that (22 for a cubic spline at
+        # h = 1.2 dr, default 25): every (n, k) pair array and each CG iteration costs in proportion
+        max_neighbours = int(math.ceil(math.pi * per_cell * 1.25)) + 2
     # a hair wider than asked (1e-6: above float32 rounding), so that the same radius computed in another
     # order (``support * h`` with a traced h) still fits the cell
     cell = float(radius) * (1.0 + 1e-6)
@@ -103,7 +108,7 @@ def build_neighbours(pos: Float[Array, "n 2"], mask: Bool[Array, " n"], radius, 
     ``9 * cell_capacity`` candidates of a particle are read from its 3 x 3 cells, filtered by distance
     and compacted (in cell order) into ``max_neighbours`` slots.
 
-    Cost: about 8 ms for 5,900 particles on a 2-core CPU (case 1 at dr = 0.003).
+    Cost: about 5 ms for 5,900 particles on a 2-core CPU (case 1 at dr = 0.003).
     """
     n = pos.shape[0]
     nx, ny = grid.shape
@@ -112,10 +117,10 @@ def build_neighbours(pos: Float[Array, "n 2"], mask: Bool[Array, " n"], radius, 
     inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
     live = mask & inside
     cell_id = jnp.where(live, ij[:, 0] + nx * ij[:, 1], grid.n_cells)  # sentinel cell for the rest
-    order = jnp.argsort(cell_id, stable=True)
+    order = _order_by_cell(cell_id, grid.n_cells)
     sorted_id = cell_id[order]
-    start = jnp.searchsorted(sorted_id, jnp.arange(grid.n_cells + 1), side="left")
-    counts = start[1:] - start[:-1]
+    counts = jnp.bincount(cell_id, length=grid.n_cells + 1)  # the sentinel's count last
+    start = jnp.cumsum(counts) - counts  # first sorted slot of each cell
 
     # dense cell table (n_cells + 1, cap) of particle indices (n = empty); the sentinel row stays empty
     slot = jnp.arange(n) - start[sorted_id]
@@ -138,9 +143,11 @@ def build_neighbours(pos: Float[Array, "n 2"], mask: Bool[Array, " n"], radius, 
     before = within[..., -1] @ jnp.triu(jnp.ones((9, 9), jnp.float32), 1)  # (n, 9) exclusive
     rank = (within + before[..., None]).reshape(n, -1).astype(jnp.int32) - 1
     count = rank[:, -1] + 1
-    dest = jnp.where(ok & (rank < kmax), rank, kmax)
-    rows = jnp.broadcast_to(jnp.arange(n)[:, None], dest.shape)
-    idx = jnp.full((n, kmax + 1), n, jnp.int32).at[rows, dest].set(jnp.where(ok, cand, n))
+    # scattered into a flat (n (kmax + 1),) array, the rejected and the overflowing into each row's last
+    # slot (a flat scatter is 20 % faster than a 2-d one on XLA:CPU)
+    dest = jnp.arange(n)[:, None] * (kmax + 1) + jnp.where(ok & (rank < kmax), rank, kmax)
+    idx = jnp.full((n * (kmax + 1),), n, jnp.int32).at[dest.reshape(-1)].set(
+        jnp.where(ok, cand, n).reshape(-1), mode="promise_in_bounds").reshape(n, kmax + 1)
     return Neighbours(
         idx=idx[:, :kmax],
         count=count,
@@ -149,6 +156,22 @@ def build_neighbours(pos: Float[Array, "n 2"], mask: Bool[Array, " n"], radius, 
         outside=jnp.any(mask & ~inside),
         radius_too_large=jnp.asarray(radius > grid.cell),
     )
+
+
+def _order_by_cell(cell_id: Int[Array, " n"], n_cells: int) -> Int[Array, " n"]:
+    """The stable argsort of ``cell_id`` (values in ``[0, n_cells]``), as one sort of packed keys
+    ``cell_id * 2^b + i`` (6x faster than a stable argsort, which sorts a (key, index) pair on XLA:CPU);
+    a plain stable argsort where the keys do not fit the integer type."""
+    n = cell_id.shape[0]
+    b = max(1, (n - 1).bit_length())
+    if (n_cells + 1) << b < 2**31:
+        itype = jnp.int32
+    elif jax.dtypes.canonicalize_dtype(jnp.int64) == jnp.int64 and (n_cells + 1) << b < 2**63:
+        itype = jnp.int64
+    else:
+        return jnp.argsort(cell_id, stable=True)
+    key = (cell_id.astype(itype) << b) | jnp.arange(n, dtype=itype)
+    return (lax.sort(key) & ((1 << b) - 1)).astype(jnp.int32)
 
 
 def brute_force_neighbours(pos, mask, radius) -> list[set[int]]:

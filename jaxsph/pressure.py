@@ -45,7 +45,8 @@ from jaxtyping import Array, Bool, Float, Int
 from .operators import Pairs, gather, laplacian_weights
 from .particles import DUMMY, FLUID, WALL
 
-__all__ = ["PoissonSystem", "Aggregates", "make_aggregates", "assemble_ppe", "solve_ppe", "pcg", "SolveInfo"]
+__all__ = ["PoissonSystem", "Aggregates", "make_aggregates", "coarse_aggregates", "coarse_inverse", "assemble_ppe",
+           "solve_ppe", "pcg", "SolveInfo"]
 
 
 class PoissonSystem(eqx.Module):
@@ -53,6 +54,9 @@ class PoissonSystem(eqx.Module):
 
     Attributes:
         idx: ``(n, k)`` neighbour indices;  a: ``(n, k)`` symmetric Laplacian weights.
+        cols: ``(n, k)`` the unknown that carries each neighbour's pressure (``owner[idx]``; ``n`` where
+            that is not an unknown), so that ``(L P u)_i`` reads ``u`` with one gather per pair
+            (composing ``expand`` into the pair gather costs two: 2.3x slower in the CG loop).
         owner: ``(n,)`` the unknown that carries particle ``i``'s pressure (itself, or a dummy's wall).
         active: ``(n,)`` True for unknowns (fluid/wall particles off the free surface).
         diag: ``(n,)`` the exact diagonal of ``A`` (for the Jacobi preconditioner).
@@ -63,6 +67,7 @@ class PoissonSystem(eqx.Module):
 
     idx: Int[Array, "n k"]
     a: Float[Array, "n k"]
+    cols: Int[Array, "n k"]
     owner: Int[Array, " n"]
     active: Bool[Array, " n"]
     diag: Float[Array, " n"]
@@ -83,14 +88,20 @@ class PoissonSystem(eqx.Module):
         """``(L p)_i = sum_j a_ij (p_i - p_j) = (sum_j a_ij) p_i - sum_j a_ij p_j`` for every particle."""
         return self.a_sum * p - jnp.sum(self.a * gather(p, self.idx), axis=1)
 
+    def _own_col(self) -> Int[Array, " n"]:
+        """``(n,)`` the unknown carrying each particle's pressure, ``n`` where none does."""
+        n = self.owner.shape[0]
+        return jnp.where(self.wet, self.owner, n)
+
     def fold(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
         """``P^T q``: each dummy's entry added to its wall particle's."""
         n = q.shape[0]
         return jax.ops.segment_sum(q, self.owner, num_segments=n + 1)[:n]
 
     def matvec(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
-        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere."""
-        return jnp.where(self.active, self.fold(self.laplacian(self.expand(u))), u)
+        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather)."""
+        lpu = self.a_sum * gather(u, self._own_col()) - jnp.sum(self.a * gather(u, self.cols), axis=1)
+        return jnp.where(self.active, self.fold(lpu), u)
 
     def precondition(self, r: Float[Array, " n"]) -> Float[Array, " n"]:
         """``M^-1 r``: Jacobi ``D^-1 r``, plus ``Z A_c^-1 Z^T r`` when a coarse space is present."""
@@ -151,8 +162,11 @@ def coarse_inverse(system: PoissonSystem, pos, boxes: Aggregates):
     w = jnp.where(wet[:, None], a, 0.0)
     box = jnp.where(wet, c_own[:, 0] * ny + c_own[:, 1], nc)  # nc: not an unknown's row
     off = jnp.where(other & near & ~same, -w, 0.0)
-    bins = box[:, None] * 9 + jnp.where(near, stencil, 4)  # (n, k) into (n_c + 1) x 9 stencil slots
-    s = jax.ops.segment_sum(off.ravel(), bins.ravel(), num_segments=9 * (nc + 1)).reshape(nc + 1, 9)[:nc]
+    # each particle's couplings summed per stencil slot (a dense (n, k, 9) one-hot contraction), then the
+    # (n, 9) rows summed per box: 9x fewer scattered elements than scattering every pair
+    slot = jnp.where(near, stencil, 4)
+    per = jnp.sum(jnp.where(slot[..., None] == jnp.arange(9), off[..., None], 0.0), axis=1)  # (n, 9)
+    s = jax.ops.segment_sum(per, box, num_segments=nc + 1)[:nc]
     diag = jax.ops.segment_sum(jnp.sum(jnp.where(same, 0.0, w), axis=1), box, num_segments=nc + 1)[:nc]
     s = s.at[:, 4].add(diag)  # (n_c, 9) stencil of every box
     bx, by = np.divmod(np.arange(nc), ny)
@@ -161,15 +175,25 @@ def coarse_inverse(system: PoissonSystem, pos, boxes: Aggregates):
     cols = np.where((jx >= 0) & (jx < nx) & (jy >= 0) & (jy < ny), jx * ny + jy, nc)  # (n_c, 9)
     ac = jnp.zeros((nc, nc + 1), a.dtype).at[np.repeat(np.arange(nc), 9), cols.ravel()].add(s.ravel())[:, :nc]
     ac = 0.5 * (ac + ac.T)
-    ac = ac + jnp.diag(jnp.where(jnp.diag(ac) > 0, 0.0, 1.0))
+    filled = jnp.diag(ac) > 0
+    ac = ac + jnp.diag(jnp.where(filled, 0.0, 1.0))
     chol = jnp.linalg.cholesky(ac)
     inv = jax.scipy.linalg.cho_solve((chol, True), jnp.eye(nc, dtype=a.dtype))
-    agg = jnp.where(active, box, nc)  # an unknown is its own owner
-    return agg, 0.5 * (inv + inv.T)
+    # an empty box is decoupled; its entry is zeroed so that, reused by a later step (``refresh``) into
+    # which water has moved, it adds no correction (its unit diagonal would add r summed over the box)
+    inv = jnp.where(filled[:, None] & filled[None, :], inv, 0.0)
+    return coarse_aggregates(system, pos, boxes), 0.5 * (inv + inv.T)
+
+
+def coarse_aggregates(system: PoissonSystem, pos, boxes: Aggregates) -> Int[Array, " n"]:
+    """``(n,)`` the box of each unknown (``n_c`` for every other particle): the columns of ``Z``."""
+    c = boxes.coords(pos)  # an unknown is its own owner
+    return jnp.where(system.active, c[:, 0] * boxes.shape[1] + c[:, 1], boxes.count)
 
 
 def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source,
-                 dry_walls: bool = False, boxes: Aggregates | None = None, pos=None):
+                 dry_walls: bool = False, boxes: Aggregates | None = None, pos=None, coarse_inv=None,
+                 refresh=None):
     """The PPE at the predicted positions.
 
     Args:
@@ -180,6 +204,9 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
             ``step.Physics``); the weights stay symmetric.
         boxes, pos: the aggregates of the coarse correction and the ``(n, 2)`` positions ``r*``
             (``boxes=None``: Jacobi preconditioning only).
+        coarse_inv, refresh: a ``(n_c, n_c)`` ``A_c^-1`` from an earlier step, reused unless the traced
+            flag ``refresh`` is set (then recomputed, under ``lax.cond``). The aggregates are always those of
+            ``pos``; a stale ``A_c`` only changes how fast CG converges (``M`` stays SPD), not the solution.
     Returns:
         ``(system, b, free_surface)``: the operator, the right-hand side ``b_i = -m_i s_i`` on unknowns
         (0 elsewhere), and the ``(n,)`` free-surface flag.
@@ -203,9 +230,16 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]
     diag = jnp.where(active, diag, 1.0)
     b = jnp.where(active, -mass * source, 0.0)
-    system = PoissonSystem(pairs.idx, a, owner, active, diag, a_sum)
+    cols = gather(jnp.where(gather(active, owner), owner, n), pairs.idx)
+    cols = jnp.where(pairs.valid, cols, n)
+    system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum)
     if boxes is not None:
-        system = PoissonSystem(pairs.idx, a, owner, active, diag, a_sum, *coarse_inverse(system, pos, boxes))
+        if coarse_inv is None:
+            agg, inv = coarse_inverse(system, pos, boxes)
+        else:
+            agg = coarse_aggregates(system, pos, boxes)
+            inv = lax.cond(refresh, lambda: coarse_inverse(system, pos, boxes)[1], lambda: coarse_inv)
+        system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, inv)
     return system, b, free_surface
 
 

@@ -24,7 +24,7 @@ from .neighbours import Grid
 from .particles import FLUID, PAD
 from .pressure import make_aggregates
 from .scenes import Scene
-from .step import Params, Physics, State, make_step, n_substeps, time_step, with_neighbours
+from .step import Params, Physics, State, make_step, n_substeps, time_step, with_coarse, with_neighbours
 
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES"]
 
@@ -52,6 +52,10 @@ class SimulationError(RuntimeError):
 COARSE_BOX = 12
 #: at most this many boxes (larger tanks get larger boxes): the coarse matrix is inverted densely
 COARSE_MAX_BOXES = 512
+#: steps between recomputations of the coarse matrix (``Physics.coarse_every``; measured on case 1 at
+#: dr = 0.003, cfl 0.35, to t = 0.15 s: every 1 / 4 / 10 / 25 / 50 / 100 steps gave 13.5 / 11.7 / 10.4 /
+#: 9.5 / 9.4 / 10.0 s, CG median 53 / 53 / 53 / 54 / 55.5 / 59.5, front and density error identical)
+COARSE_EVERY = 20
 
 
 def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
@@ -59,7 +63,8 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
 
     ``coarse``: side of the PPE's coarse-correction boxes in spacings (``pressure.Aggregates``, laid
     over the tank up to its wall height; enlarged so that there are at most ``COARSE_MAX_BOXES``);
-    ``None``: Jacobi preconditioning only.
+    ``None``: Jacobi preconditioning only. The coarse matrix is recomputed every ``COARSE_EVERY`` steps
+    (``coarse_every=...`` to change it).
     """
     boxes = None
     if coarse is not None:
@@ -71,6 +76,8 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
         while math.ceil((hi[0] - lo[0]) / size) * math.ceil((hi[1] - lo[1]) / size) > COARSE_MAX_BOXES:
             size *= 1.1
         boxes = make_aggregates(lo, hi, size)
+    if boxes is not None:
+        kw.setdefault("coarse_every", COARSE_EVERY)
     kw.setdefault("walls", (-0.5 * scene.dr, scene.length + 0.5 * scene.dr, -0.5 * scene.dr, scene.wall_top))
     return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
                    moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
@@ -310,6 +317,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
                   jnp.zeros((), dtype or float))
     if carry_neighbours:
         state = with_neighbours(state, physics, grid, params)  # one neighbour search per step
+    else:
+        state = with_coarse(state, physics)
     if snapshot_times is None:
         snapshot_times = [t_end * k / 3 for k in range(4)]
     snap_frames = {min(n_frames, round(ts / (t_end / n_frames))) for ts in snapshot_times}

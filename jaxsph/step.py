@@ -33,7 +33,8 @@ from .pressure import Aggregates, assemble_ppe, solve_ppe
 #: the PPE source terms (``Physics.source``)
 SOURCES = ("density", "mixed", "continuity")
 
-__all__ = ["SOURCES", "Physics", "Params", "State", "StepInfo", "make_step", "time_step", "with_neighbours"]
+__all__ = ["SOURCES", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step", "time_step", "with_coarse",
+           "with_neighbours"]
 
 
 class Physics(eqx.Module):
@@ -49,6 +50,10 @@ class Physics(eqx.Module):
         tol, maxiter: CG relative tolerance and iteration limit;  solver: ``"pcg"`` or ``"jax"``.
         coarse: the aggregates of the two-level preconditioner (``pressure.Aggregates``); ``None``:
             Jacobi only (``simulate.physics_for`` sets boxes of ``COARSE_BOX`` spacings over the tank).
+        coarse_every: a state that carries the coarse matrix (``State.coarse``, started by
+            ``with_neighbours``) recomputes ``A_c^-1`` every ``coarse_every`` steps and reuses it in
+            between; the aggregates follow the particles every step. A stale ``A_c`` is still an SPD
+            preconditioner: it changes the CG iteration count, not the solution.
         surface_gradient: pressure gradient on free-surface particles. ``"symmetric"`` (the paper,
             eq. 7, used everywhere). ``"corrected"``: the first-order consistent gradient
             (``operators.corrected_gradient``) on free-surface particles only. With eq. (7) and p = 0 a
@@ -103,6 +108,7 @@ class Physics(eqx.Module):
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
     coarse: Aggregates | None = eqx.field(static=True, default=None)
+    coarse_every: int = eqx.field(static=True, default=1)
     surface_gradient: str = eqx.field(static=True, default="symmetric")
     source: str = eqx.field(static=True, default="density")
     relaxation: float | None = eqx.field(static=True, default=None)
@@ -111,6 +117,8 @@ class Physics(eqx.Module):
         static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
 
     def __check_init__(self):
+        if isinstance(self.coarse_every, bool) or not isinstance(self.coarse_every, int) or self.coarse_every < 1:
+            raise ValueError(f"coarse_every: must be an integer >= 1 (steps), got {self.coarse_every!r}")
         if self.source not in SOURCES:
             raise ValueError(f"source: {self.source!r} is not one of {SOURCES}")
         if self.relaxation is not None:
@@ -153,11 +161,24 @@ class State(eqx.Module):
     pairs at the very edge of the support, where W and W' vanish, can differ. The step returns the list
     it built at ``r*`` for the next step (without the particles it removed), or a list built at
     ``r_{t+1}`` in a step where the wall guard moved a particle (``Physics.walls``).
+
+    ``coarse``: ``None``, or the PPE preconditioner's coarse matrix (``CoarseCache``) kept for
+    ``Physics.coarse_every`` steps.
     """
 
     particles: Particles
     t: Float[Array, ""]
     neighbours: Neighbours | None = None
+    coarse: "CoarseCache | None" = None
+
+
+class CoarseCache(eqx.Module):
+    """The coarse matrix of the PPE preconditioner carried between steps (``Physics.coarse_every``):
+    ``inv`` ``(n_c, n_c)`` ``A_c^-1`` and ``age``, steps since it was computed (a state started with
+    ``age = coarse_every`` computes it in its first step)."""
+
+    inv: Float[Array, "c c"]
+    age: Int[Array, ""]
 
 
 class StepInfo(eqx.Module):
@@ -233,12 +254,22 @@ def with_neighbours(state: State, physics: Physics, grid: Grid, params: Params) 
     """``state`` with a neighbour list at its positions, to be carried from step to step (see ``State``).
 
     Only a viscous step uses it (it searches at ``r_t`` for the viscous term); for an inviscid scene the
-    state is returned without a list. Call it again after the grid's capacities change.
+    state is returned without a list. Call it again after the grid's capacities change. With
+    ``Physics.coarse_every > 1`` the state also gets a ``CoarseCache``, due in its first step.
     """
-    if not physics.viscous:
-        return State(state.particles, state.t)
     P = state.particles
-    return State(P, state.t, build_neighbours(P.pos, P.mask, _kernel_and_h(physics, params)[2], grid))
+    nb = build_neighbours(P.pos, P.mask, _kernel_and_h(physics, params)[2], grid) if physics.viscous else None
+    return State(P, state.t, nb, with_coarse(state, physics).coarse)
+
+
+def with_coarse(state: State, physics: Physics) -> State:
+    """``state`` with a ``CoarseCache`` due in its first step when ``Physics.coarse_every > 1`` (else as is)."""
+    if physics.coarse is None or physics.coarse_every == 1:
+        return state
+    nc = physics.coarse.count
+    cache = CoarseCache(jnp.zeros((nc, nc), state.particles.pos.dtype),
+                        jnp.asarray(physics.coarse_every, jnp.int32))
+    return State(state.particles, state.t, state.neighbours, cache)
 
 
 def make_step(physics: Physics, grid: Grid, dt: float):
@@ -280,9 +311,14 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             else:  # continuity: eq. (14) on rho_c, plus alpha times the compression of rho*
                 rho_c = P.rho * (1.0 - dt * div_star)
                 source = (physics.rho0 - rho_c + alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
+        cache = state.coarse
+        refresh = None if cache is None else cache.age >= physics.coarse_every
         system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
                                        physics.beta, source, dry_walls=physics.dry_walls,
-                                       boxes=physics.coarse, pos=r_star)
+                                       boxes=physics.coarse, pos=r_star,
+                                       coarse_inv=None if cache is None else cache.inv, refresh=refresh)
+        if cache is not None:
+            cache = CoarseCache(system.coarse_inv, jnp.where(refresh, 1, cache.age + 1).astype(jnp.int32))
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
         if physics.surface_gradient == "corrected":
@@ -343,7 +379,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             if physics.walls is not None:  # a stopped particle moved O(u dt), not O(dt^2), from r*
                 nb = lax.cond(stops > 0, lambda: build_neighbours(pos_new, kind_new != PAD, radius, grid),
                               lambda: nb)
-        return State(new, state.t + dt, nb if carried else None), info
+        return State(new, state.t + dt, nb if carried else None, cache), info
 
     return step
 

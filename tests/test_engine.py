@@ -210,7 +210,9 @@ def test_carried_neighbour_list_gives_the_same_run():
     from jaxsph.simulate import rollout, setup
 
     scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=1e-6)
-    physics, grid, params = physics_for(scene), scene.grid(0.1), Params(1.2, 1e-6)
+    # the coarse matrix recomputed every step in both runs (a carried one, Physics.coarse_every, changes
+    # the CG iterates within the tolerance)
+    physics, grid, params = physics_for(scene, coarse_every=1), scene.grid(0.1), Params(1.2, 1e-6)
     _, _, dt = setup(scene, 0.1)
     step = make_step(physics, grid, dt)
     s0 = State(scene.particles(), jnp.zeros(()))
@@ -221,3 +223,24 @@ def test_carried_neighbour_list_gives_the_same_run():
     assert not bool(np.any(info.overflow))
     np.testing.assert_allclose(np.asarray(carried.particles.pos), np.asarray(plain.particles.pos), rtol=0, atol=1e-12)
     assert float(jnp.max(jnp.abs(carried.particles.pos - s0.particles.pos))) > 1e-3  # it did move
+
+
+def test_coarse_matrix_reused_between_steps_gives_the_same_run():
+    """``Physics.coarse_every``: recomputing the preconditioner's coarse matrix every 20 steps instead of
+    every step changes only how CG gets to the solution (tolerance 1e-10 here), not the run."""
+    from jaxsph import with_neighbours
+    from jaxsph.simulate import rollout, setup
+
+    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01)
+    grid, params = scene.grid(0.1), Params(1.2, 1e-6)
+    _, _, dt = setup(scene, 0.1)
+    out = {}
+    for every in (1, 20):
+        physics = physics_for(scene, coarse_every=every, tol=1e-10)
+        state = with_neighbours(State(scene.particles(), jnp.zeros(())), physics, grid, params)
+        assert (state.coarse is None) == (every == 1)
+        out[every] = jax.jit(lambda s: rollout(make_step(physics, grid, dt), s, params, 45))(state)
+    (plain, i1), (reused, i20) = out[1], out[20]
+    assert int(reused.coarse.age) == 45 - 40  # refreshed in steps 1, 21 and 41
+    np.testing.assert_allclose(np.asarray(reused.particles.pos), np.asarray(plain.particles.pos), rtol=0, atol=1e-9)
+    assert bool(np.all(i20.cg_converged)) and np.median(i20.cg_iterations) <= 1.3 * np.median(i1.cg_iterations)

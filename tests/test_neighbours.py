@@ -56,3 +56,16 @@ def test_outside_and_radius_flags():
     grid = make_grid((0.2, 0.2), (1.05, 1.05), 0.12, 0.05, cell_capacity=40, max_neighbours=60)
     assert bool(build_neighbours(pos, mask, 0.12, grid).outside)
     assert bool(build_neighbours(pos, mask, 0.2, grid).radius_too_large)
+
+
+@pytest.mark.parametrize("n_cells", [50, 2**24])
+def test_packed_cell_sort_is_a_stable_argsort(n_cells):
+    """The cell order (one sort of packed ``cell * 2^b + i`` keys; int64 keys where int32 would overflow)
+    equals a stable argsort, the sentinel cell ``n_cells`` included."""
+    from jaxsph.neighbours import _order_by_cell
+
+    rng = np.random.default_rng(3)
+    cell = rng.integers(0, min(n_cells, 40), 999)
+    cell[::7] = n_cells  # particles outside the grid
+    got = np.asarray(_order_by_cell(jnp.asarray(cell, jnp.int32), n_cells))
+    np.testing.assert_array_equal(got, np.argsort(cell, kind="stable"))

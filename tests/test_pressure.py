@@ -91,9 +91,9 @@ def test_coarse_correction_is_galerkin_and_spd(gate, dry_walls):
     Z[np.nonzero(active)[0], agg[active]] = 1.0
     Ac = Z.T @ A @ Z
     used = Z.sum(0) > 0
-    Ac[~used, ~used] = 1.0  # empty boxes: unit diagonal
     inv = np.asarray(system.coarse_inv)
-    np.testing.assert_allclose(inv @ Ac, np.eye(nc), atol=1e-9)
+    np.testing.assert_allclose(inv[np.ix_(used, used)] @ Ac[np.ix_(used, used)], np.eye(used.sum()), atol=1e-9)
+    assert np.all(inv[~used] == 0) and np.all(inv[:, ~used] == 0)  # an empty box adds no correction
     M = np.asarray(jax.vmap(system.precondition)(jnp.eye(n))).T
     assert np.abs(M - M.T).max() <= 1e-12 * np.abs(M).max()
     Muu = M[np.ix_(active, active)]
@@ -105,6 +105,40 @@ def test_coarse_correction_is_galerkin_and_spd(gate, dry_walls):
     assert bool(info1.converged) and bool(info2.converged)
     assert int(info2.iterations) < int(info1.iterations)
     np.testing.assert_allclose(p2, p1, rtol=1e-7, atol=1e-7 * float(jnp.max(jnp.abs(p1))))
+
+
+def test_stale_coarse_matrix_keeps_the_solution_and_spd():
+    """A coarse matrix from another state (``Physics.coarse_every``: reused for several steps) with a box
+    that was empty then: M^-1 stays symmetric positive-definite on the unknowns and PCG reaches the
+    solution of the fresh preconditioner; a fresh refresh under ``lax.cond`` equals the direct one."""
+    scene, P, system, b, free = _system(box=4)
+    stale = np.asarray(system.coarse_inv).copy() * 1.7  # scaled, as if the boxes held other particles
+    busiest = np.bincount(np.asarray(system.agg)[np.asarray(system.active)]).argmax()
+    stale[busiest, :] = 0.0
+    stale[:, busiest] = 0.0  # that box was empty when the matrix was computed
+    k, h = Kernel("cubic"), scene.h_ratio * scene.dr
+    pos = jnp.asarray(np.asarray(P.pos) + 0.0)
+    nb = build_neighbours(pos, P.mask, k.support * h, scene.grid())
+    pairs = make_pairs(pos, nb, k, h)
+    rho = density(pairs, P.mass)
+    src = (1000.0 - rho) / (1000.0 * 1e-6)
+    m = 3 * scene.dr
+    boxes = make_aggregates((-m, -m), (scene.length + m, scene.tank[1]), 4 * scene.dr)
+    args = (pairs, rho, P.mass, P.kind, P.wall_of, 1000.0, 0.98, src)
+    fresh, b, _ = assemble_ppe(*args, boxes=boxes, pos=pos)
+    again, _, _ = assemble_ppe(*args, boxes=boxes, pos=pos, coarse_inv=jnp.asarray(stale), refresh=jnp.asarray(True))
+    np.testing.assert_allclose(np.asarray(again.coarse_inv), np.asarray(fresh.coarse_inv), rtol=1e-12, atol=1e-15)
+    old, _, _ = assemble_ppe(*args, boxes=boxes, pos=pos, coarse_inv=jnp.asarray(stale), refresh=jnp.asarray(False))
+    np.testing.assert_array_equal(np.asarray(old.coarse_inv), stale)
+    np.testing.assert_array_equal(np.asarray(old.agg), np.asarray(fresh.agg))  # the boxes follow the particles
+    n = P.capacity
+    active = np.asarray(old.active)
+    M = np.asarray(jax.vmap(old.precondition)(jnp.eye(n))).T[np.ix_(active, active)]
+    assert np.abs(M - M.T).max() <= 1e-12 * np.abs(M).max() and np.linalg.eigvalsh(M).min() > 0
+    p_f, i_f = solve_ppe(fresh, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000)
+    p_o, i_o = solve_ppe(old, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000)
+    assert bool(i_f.converged) and bool(i_o.converged)
+    np.testing.assert_allclose(p_o, p_f, rtol=1e-7, atol=1e-7 * float(jnp.max(jnp.abs(p_f))))
 
 
 def test_shao_lo_laplacian_of_quadratic():
