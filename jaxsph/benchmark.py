@@ -114,13 +114,14 @@ def _state_at(scene, t: float, dtype=None, **sim_kw):
 
 def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> dict:
     """Cost of each phase of one step at the state of ``scene`` at ``t_state`` [ms, medians]."""
+    import equinox as eqx
     import jax
     import jax.numpy as jnp
 
     from .neighbours import build_neighbours
     from .operators import density, make_pairs
     from .particles import FLUID
-    from .pressure import assemble_ppe, solve_ppe
+    from .pressure import assemble_ppe, coarse_inverse, solve_ppe
     from .simulate import physics_for, setup
     from .step import Params, make_step
 
@@ -141,12 +142,18 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     def pairs_density(pos, nb):
         return density(make_pairs(pos, nb, physics.kernel, h), P.mass)
 
+    cache = state.coarse  # the coarse matrix carried from step to step (``Physics.coarse_every``)
+
     def assemble(pos, nb):
         pairs = make_pairs(pos, nb, physics.kernel, h)
         rho = density(pairs, P.mass)
         src = (physics.rho0 - rho) / (physics.rho0 * dt**2)
         return assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, src,
-                            boxes=physics.coarse, pos=pos)
+                            boxes=physics.coarse, pos=pos, coarse_inv=None if cache is None else cache.inv,
+                            refresh=None if cache is None else jnp.asarray(False))
+
+    def refresh(system, pos):
+        return coarse_inverse(system, pos, physics.coarse)[1]
 
     def solve(system, b, x0):
         return solve_ppe(system, b, x0, physics.tol, physics.maxiter)
@@ -159,6 +166,11 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     system, b, _ = jobs["ppe_assembly"][0](r_star, nb)
     jobs["cg"] = (jax.jit(solve), (system, b, jnp.where(system.active, P.p, 0.0)))
     jobs["cg_cold"] = (jax.jit(solve), (system, b, jnp.zeros_like(b)))
+    every = physics.coarse_every if cache is not None else 1
+    if physics.coarse is not None:
+        jobs["coarse"] = (jax.jit(refresh), (system, r_star))
+    if cache is not None:  # a step between refreshes (the refresh is timed on its own above)
+        state = eqx.tree_at(lambda s: s.coarse.age, state, jnp.asarray(1, jnp.int32))
     jobs["step"] = (step, (state, params))
     out = {}
     for name, (fn, args) in jobs.items():
@@ -176,6 +188,10 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     parts = searches * out["neighbours_ms"] + pair_passes * out["pairs_density_ms"] + out["ppe_assembly_ms"] \
         - out["pairs_density_ms"] + out["cg_ms"]
     out["rest_ms"] = out["step_ms"] - parts
+    # the coarse matrix is recomputed once every ``every`` steps: its share of a step, and the mean step
+    out["coarse_every"] = every
+    out["coarse_share_ms"] = out.get("coarse_ms", 0.0) / every
+    out["step_mean_ms"] = out["step_ms"] + out["coarse_share_ms"]
     out["neighbour_searches_per_step"] = searches
     out["pair_passes_per_step"] = pair_passes
     out["particles"] = int(np.sum(np.asarray(P.mask)))
@@ -185,7 +201,7 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
 
 
 LEVERS = (
-    ("default (two-level PCG, tol 1e-6, cfl 0.2, float64, 24 steps per frame)", {}),
+    ("default (two-level PCG, tol 1e-6, cfl 0.2, float64, 24 steps per frame, coarse matrix every 20 steps)", {}),
     ("Jacobi-only PCG", {"coarse": None}),
     ("CG tol 1e-5", {"tol": 1e-5}),
     ("CG tol 1e-4", {"tol": 1e-4}),
@@ -193,12 +209,15 @@ LEVERS = (
     ("float32", {"dtype": "float32"}),
     ("one step per compiled call (host round trip every step)", {"dt_out": "dt"}),
     ("two neighbour searches per step (no carried list)", {"carry_neighbours": False}),
+    ("coarse matrix recomputed every step (coarse_every=1; default every 20)", {"coarse_every": 1}),
+    ("max_neighbours 30 (the default before: 1.4x the lattice count + 4)", {"max_neighbours": 30}),
 )
 
 
 def _lever_run(scene, t_end: float, kw: dict) -> dict:
     import jax.numpy as jnp
 
+    from .neighbours import Grid
     from .simulate import setup, simulate
 
     kw = dict(kw)
@@ -206,6 +225,9 @@ def _lever_run(scene, t_end: float, kw: dict) -> dict:
         kw["dt_out"] = setup(scene, t_end)[2]
     if kw.get("dtype") == "float32":
         kw["dtype"] = jnp.float32
+    if "max_neighbours" in kw:
+        g = scene.grid(t_end)
+        kw["grid"] = Grid(g.origin, g.cell, g.shape, g.cell_capacity, kw.pop("max_neighbours"))
     r = simulate(scene, t_end=t_end, progress=False, **kw)
     return {"runtime_s": r.runtime_s, "compile_s": r.compile_s, "steps": r.n_steps, "cg_median": r.cg_stats()["median"],
             "density_error_mean_max": float(np.max(r.steps["density_error_mean"])),
@@ -254,11 +276,12 @@ def _ynn_subprocess(scene, t_end: float, repeats: int) -> dict | None:
     return json.loads(line[-1][6:]) if line else None
 
 
-def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 10, repeats: int = 3,
+def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 20, repeats: int = 3,
             progress=print) -> dict:
     """A dam break of column ``W x height`` in a tank ``2 W`` long, for each ``W`` in ``widths``, at fixed
-    ``dr``: time per step (one compiled block of ``n_steps`` steps from the released column; median of
-    ``repeats``), CG iterations and the compiled memory of the block; log-log fitted exponents."""
+    ``dr``: time per step (one compiled block of ``n_steps`` steps from the released column, one coarse-matrix
+    refresh per block as in a run with ``COARSE_EVERY = n_steps``; median of ``repeats``), CG iterations
+    and the compiled memory of the block; log-log fitted exponents."""
     import jax
 
     from .scenes import dam_break
@@ -331,13 +354,19 @@ def _markdown(res: dict) -> str:
         out.append(f"\n## One step of {b['scene']}, dr = {b['dr']:g}, at t = {b['t_state']} s ({b['particles']} particles; "
                    "each phase compiled alone, medians)\n")
         out.append("| phase | ms |\n|---|---|")
-        for k in ("neighbours", "pairs_density", "ppe_assembly", "cg", "rest", "step"):
+        every = b.get("coarse_every", 1)
+        for k in ("neighbours", "pairs_density", "ppe_assembly", "cg", "rest", "step", "coarse", "step_mean"):
+            if k + "_ms" not in b:
+                continue
             label = {"neighbours": f"neighbour search (x{b['neighbour_searches_per_step']} per step)",
                      "pairs_density": f"pair geometry + density (x{b.get('pair_passes_per_step', 1)})",
-                     "ppe_assembly": "PPE assembly incl. pairs, density and the coarse inverse",
+                     "ppe_assembly": "PPE assembly incl. pairs and density",
                      "cg": f"CG: {b['cg_iterations']} iterations x {b['cg_ms_per_iteration']:.3f} ms "
                            f"(cold start: {b['cg_iterations_cold']})",
-                     "rest": "rest (predictor, gradient, corrector, diagnostics)", "step": "whole step"}[k]
+                     "rest": "rest (predictor, viscous term, gradient, corrector, wall guard, diagnostics)",
+                     "step": "whole step (between coarse-matrix refreshes)",
+                     "coarse": f"coarse matrix A_c^-1 (once every {every} steps)",
+                     "step_mean": f"mean step (whole step + 1/{every} of the coarse matrix)"}[k]
             out.append(f"| {label} | {b[k + '_ms']:.2f} |")
     if res.get("levers"):
         lv = res["lever_case"]
@@ -417,7 +446,7 @@ def run_from_args(args) -> int:
     if "scaling" in parts:
         print("[benchmark] scaling", flush=True)
         widths = (0.05, 0.1, 0.2) if args.quick else (0.05, 0.146, 0.4, 1.2, 2.7, 5.5)
-        res["scaling"] = scaling(widths, dr=0.01 if args.quick else 0.004, n_steps=3 if args.quick else 10,
+        res["scaling"] = scaling(widths, dr=0.01 if args.quick else 0.004, n_steps=3 if args.quick else 20,
                                  repeats=1 if args.quick else args.repeats)
     res["wall_s"] = time.perf_counter() - t0
     res["parts_run"] = sorted(parts)

@@ -239,7 +239,9 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         else:
             agg = coarse_aggregates(system, pos, boxes)
             inv = lax.cond(refresh, lambda: coarse_inverse(system, pos, boxes)[1], lambda: coarse_inv)
-        system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, inv)
+        # a preconditioner changes how CG reaches the solution, not the solution: no derivative needed
+        # (and none carried from step to step in ``State.coarse``)
+        system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, lax.stop_gradient(inv))
     return system, b, free_surface
 
 

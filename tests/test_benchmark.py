@@ -14,6 +14,7 @@ def test_benchmark_quick_breakdown_and_scaling(tmp_path):
     for k in ("neighbours_ms", "pairs_density_ms", "ppe_assembly_ms", "cg_ms", "step_ms"):
         assert b[k] > 0, k
     assert b["cg_iterations"] > 0 and b["cg_ms_per_iteration"] > 0
+    assert b["coarse_ms"] > 0 and b["coarse_every"] > 1 and b["step_mean_ms"] > b["step_ms"]
     assert b["cg_ms"] < b["step_ms"] * 2  # a phase compiled alone is not wildly off the whole step
     s = res["scaling"]
     n = [r["particles"] for r in s["rows"]]
