@@ -150,7 +150,7 @@ def coarse_inverse(system: PoissonSystem, pos, boxes: Aggregates):
     expected) keeps its diagonal part only, which leaves ``A_c`` SPD. Empty boxes get a unit diagonal.
     ``pos``: ``(n, 2)`` positions. Returns ``(agg (n,), A_c^-1 (n_c, n_c))``.
     """
-    a, idx, active, wet = system.a, system.idx, system.active, system.wet
+    a, idx, wet = system.a, system.idx, system.wet
     nx, ny = boxes.shape
     nc = boxes.count
     c_own = gather(boxes.coords(pos), system.owner)  # (n, 2) box of each particle's unknown
