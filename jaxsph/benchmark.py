@@ -1,13 +1,15 @@
 """Performance benchmark (``jaxsph benchmark`` / ``python experiments/benchmark.py``).
 
-Four parts, each a table in ``benchmark.md`` and a section of ``benchmark.json``:
+Five parts, each a table in ``benchmark.md`` and a section of ``benchmark.json``:
 
 - **runs**: case 1 and case 2 at dr = 0.003/0.004/0.006/0.008 to their standard end times (0.42 s,
   0.35 s): run time without compilation (median of ``--repeats``), compile time, steps, CG iterations
   per step, density error, front error, particle-steps per second;
+- **largest-step**: case 1 at dr = 0.003 at the largest Courant number ``simulate`` accepts (0.35);
 - **breakdown**: one step of case 1 at dr = 0.003 split into neighbour search, pair geometry and
-  density, PPE assembly (with the coarse-correction inverse), CG (iterations, time per iteration) and
-  the rest, each jit-compiled alone on the state at t = 0.1 s (medians of repeated calls);
+  density, PPE assembly, CG (iterations, time per iteration) and the rest, each jit-compiled alone on
+  the state at t = 0.1 s (medians of repeated calls), and the coarse matrix of the preconditioner,
+  recomputed once every ``COARSE_EVERY`` steps;
 - **levers**: variants of the same short run (case 1, dr = 0.003, 0.05 s), timed one after the other
   in this process, as ratios to the default; the YNNPACK switch runs in a subprocess because an XLA
   flag cannot change once the backend exists;
@@ -200,6 +202,11 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     return out
 
 
+#: the parts of a benchmark run (``--only``)
+PARTS = ("runs", "largest-step", "breakdown", "levers", "scaling")
+#: the largest Courant number ``simulate`` accepts for the paper's PPE source (``simulate.CFL_RANGE``)
+LARGEST_CFL = 0.35
+
 LEVERS = (
     ("default (two-level PCG, tol 1e-6, cfl 0.2, float64, 24 steps per frame, coarse matrix every 20 steps)", {}),
     ("Jacobi-only PCG", {"coarse": None}),
@@ -336,13 +343,16 @@ def _markdown(res: dict) -> str:
     out = [f"# Benchmark\n\nMachine: {m['cpus']} CPU cores ({m['processor']}), {m['platform']}; jax {m['jax']}, "
            f"backend {m['backend']} ({', '.join(m['devices'])}); XLA_FLAGS `{m['xla_flags']}`. "
            f"Wall time of the last call {res['wall_s']:.0f} s (parts: {', '.join(res.get('parts_run', []))}).\n"]
-    if res.get("runs"):
-        out.append(f"## Runs to the standard end times (median of {res['repeats']})\n")
+    for key, title in (("runs", "Runs to the standard end times"),
+                       ("runs_largest_step", f"Case 1 at the largest time step the code allows (cfl {LARGEST_CFL})")):
+        if not res.get(key):
+            continue
+        out.append(f"## {title} (median of {res['repeats']})\n")
         out.append("| case | dr | particles | steps | run s | compile s | ms/step | particle-steps/s | CG median/max "
                    "| max mean \\|drho\\|/rho0 % | max local compression % | front MRE % | removed / over walls "
                    "/ wall stops |")
         out.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for r in res["runs"]:
+        for r in res[key]:
             out.append(f"| {r['scene']} | {r['dr']:g} | {r['particles']} | {r['steps']} | {r['runtime_s']:.1f} | "
                        f"{r['compile_s']:.1f} | {r['ms_per_step']:.1f} | {r['particle_steps_per_s']:.3g} | "
                        f"{r['cg_median']:.0f}/{r['cg_max']} | {100 * r['density_error_mean_max']:.2f} | "
@@ -402,7 +412,7 @@ def _markdown(res: dict) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="tiny sizes and short runs (the test-suite subset)")
     p.add_argument("--repeats", type=int, default=3, help="repeats per timing (medians are reported)")
-    p.add_argument("--only", choices=("runs", "breakdown", "levers", "scaling"), nargs="+", default=None,
+    p.add_argument("--only", choices=PARTS, nargs="+", default=None,
                    help="run only these parts")
     p.add_argument("--out", default="experiments/results", help="directory for benchmark.json / benchmark.md")
 
@@ -418,7 +428,7 @@ def run_from_args(args) -> int:
 
     if not (isinstance(args.repeats, int) and 1 <= args.repeats <= 50):
         raise ValueError(f"repeats: {args.repeats!r} outside the allowed range [1, 50]")
-    parts = set(args.only or ("runs", "breakdown", "levers", "scaling"))
+    parts = set(args.only or PARTS)
     t0 = time.perf_counter()
     path = os.path.join(args.out, "benchmark.json")
     res = {}
@@ -433,6 +443,11 @@ def run_from_args(args) -> int:
             res["runs"] = runs_table(spacings=(0.02,), repeats=args.repeats, t_end=0.05)
         else:
             res["runs"] = runs_table(repeats=args.repeats)
+    if "largest-step" in parts:
+        print(f"[benchmark] case 1 at cfl {LARGEST_CFL}", flush=True)
+        res["runs_largest_step"] = runs_table(cases=("koshizuka-oka",), spacings=(0.02,) if args.quick else (0.003,),
+                                              repeats=args.repeats, t_end=0.05 if args.quick else None,
+                                              cfl=LARGEST_CFL)
     if "breakdown" in parts:
         print("[benchmark] per-step breakdown", flush=True)
         scene = koshizuka_oka(dr=0.02 if args.quick else 0.003)

@@ -23,3 +23,10 @@ def test_benchmark_quick_breakdown_and_scaling(tmp_path):
     assert not any(r["overflow"] for r in s["rows"])
     md = (tmp_path / "benchmark.md").read_text()
     assert "## Scaling" in md and "## One step" in md and "Fitted exponents" in md
+
+
+def test_largest_step_is_the_enforced_limit():
+    from jaxsph.benchmark import LARGEST_CFL
+    from jaxsph.simulate import CFL_RANGE
+
+    assert LARGEST_CFL == CFL_RANGE["density"][1]
