@@ -28,7 +28,8 @@ prolongation ``Z`` (``n x n_c``), the two-level additive preconditioner is
     M^-1 = D^-1 + Z A_c^-1 Z^T,    A_c = Z^T A Z,
 
 which is SPD when ``A`` is. ``A_c`` is assembled from the same pair weights as ``A`` (a 9-point
-stencil on the box grid) and inverted densely each step (``n_c`` is a few hundred).
+stencil on the box grid) and inverted densely (``n_c`` is a few hundred); a run recomputes it
+every ``Physics.coarse_every`` steps and reuses it in between (``assemble_ppe(coarse_inv=..., refresh=...)``).
 """
 
 from __future__ import annotations
