@@ -31,6 +31,8 @@ import time
 
 import numpy as np
 
+from .simulate import CFL_RANGE
+
 __all__ = ["add_arguments", "run_from_args", "runs_table", "breakdown", "levers", "scaling"]
 
 SPACINGS = (0.003, 0.004, 0.006, 0.008)
@@ -204,8 +206,8 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
 
 #: the parts of a benchmark run (``--only``)
 PARTS = ("runs", "largest-step", "breakdown", "levers", "scaling")
-#: the largest Courant number ``simulate`` accepts for the paper's PPE source (``simulate.CFL_RANGE``)
-LARGEST_CFL = 0.35
+#: the largest Courant number ``simulate`` accepts for the paper's PPE source
+LARGEST_CFL = CFL_RANGE["density"][1]
 
 LEVERS = (
     ("default (two-level PCG, tol 1e-6, cfl 0.2, float64, 24 steps per frame, coarse matrix every 20 steps)", {}),

@@ -89,11 +89,6 @@ class PoissonSystem(eqx.Module):
         """``(L p)_i = sum_j a_ij (p_i - p_j) = (sum_j a_ij) p_i - sum_j a_ij p_j`` for every particle."""
         return self.a_sum * p - jnp.sum(self.a * gather(p, self.idx), axis=1)
 
-    def _own_col(self) -> Int[Array, " n"]:
-        """``(n,)`` the unknown carrying each particle's pressure, ``n`` where none does."""
-        n = self.owner.shape[0]
-        return jnp.where(self.wet, self.owner, n)
-
     def fold(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
         """``P^T q``: each dummy's entry added to its wall particle's."""
         n = q.shape[0]
@@ -101,7 +96,8 @@ class PoissonSystem(eqx.Module):
 
     def matvec(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
         """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather)."""
-        lpu = self.a_sum * gather(u, self._own_col()) - jnp.sum(self.a * gather(u, self.cols), axis=1)
+        own = _unknown_of(self.active, self.owner)
+        lpu = self.a_sum * gather(u, own) - jnp.sum(self.a * gather(u, self.cols), axis=1)
         return jnp.where(self.active, self.fold(lpu), u)
 
     def precondition(self, r: Float[Array, " n"]) -> Float[Array, " n"]:
@@ -112,6 +108,12 @@ class PoissonSystem(eqx.Module):
         nc = self.coarse_inv.shape[0]
         rc = jax.ops.segment_sum(r, self.agg, num_segments=nc + 1)[:nc]
         return z + gather(self.coarse_inv @ rc, self.agg)
+
+
+def _unknown_of(active: Bool[Array, " n"], owner: Int[Array, " n"]) -> Int[Array, " n"]:
+    """``(n,)`` the unknown that carries each particle's pressure (``owner``), ``n`` where that is not an
+    unknown (free surface, dry wall, padding): a gather at it reads ``p = P u``."""
+    return jnp.where(gather(active, owner), owner, owner.shape[0])
 
 
 class Aggregates(eqx.Module):
@@ -231,8 +233,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]
     diag = jnp.where(active, diag, 1.0)
     b = jnp.where(active, -mass * source, 0.0)
-    cols = gather(jnp.where(gather(active, owner), owner, n), pairs.idx)
-    cols = jnp.where(pairs.valid, cols, n)
+    cols = jnp.where(pairs.valid, gather(_unknown_of(active, owner), pairs.idx), n)
     system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum)
     if boxes is not None:
         if coarse_inv is None:
