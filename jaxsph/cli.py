@@ -15,6 +15,20 @@ PPE_SOURCES = {
     "mixed": {"source": "mixed", "relaxation": 0.05},
     "continuity": {"source": "continuity", "relaxation": 0.3},
 }
+#: ``--surface`` name -> the ``Physics`` options it sets (``step.Physics.surface_gradient``, ``dry_walls``)
+SURFACES = {
+    "paper": {"surface_gradient": "symmetric", "dry_walls": False},
+    "consistent": {"surface_gradient": "corrected", "dry_walls": True},
+}
+
+
+def _named(table: dict, physics, keys) -> str:
+    """The name in ``table`` whose options ``physics`` has (else the options themselves)."""
+    have = {k: getattr(physics, k) for k in keys}
+    for name, opts in table.items():
+        if all(have[k] == opts.get(k, None if k == "relaxation" else have[k]) for k in keys):
+            return name
+    return ", ".join(f"{k}={v}" for k, v in have.items())
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -42,14 +56,23 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--cfl", type=float, default=0.2,
                    help="Courant number of the time-step rule (allowed 0.15-0.35; 0.1-0.35 with --ppe-source "
                         "continuity)")
-    r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default="paper",
+    r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
                    help="PPE right-hand side: the paper's density-invariant eq. (14) on the summation "
                         "density; the mixed velocity-divergence + relaxed (0.05) density source; or eq. (14) "
                         "on the continuity density plus 0.3 of the summation density's compression (no "
-                        "free-surface artefact, stable down to CFL 0.1)")
-    r.add_argument("--no-tension", action="store_true",
-                   help="set negative pressures to 0 after each PPE solve (as MPS does; default: the paper's "
-                        "pressure, which can pull particles together and kick them apart at fine spacings)")
+                        "free-surface artefact, stable down to CFL 0.1). Default: the scene's (paper; "
+                        "continuity for hydrostatic)")
+    r.add_argument("--surface", choices=tuple(SURFACES), default=None,
+                   help="pressure gradient on free-surface particles: the paper's eq. (7), or consistent (the "
+                        "first-order corrected gradient over rho0, and no PPE coupling to dry walls: holds a "
+                        "tank at rest, but is not momentum-conserving). Default: the scene's (paper; "
+                        "consistent for hydrostatic)")
+    r.add_argument("--tension", dest="tension", action="store_true", default=None,
+                   help="keep the PPE's negative pressures (the paper's method; they can pull particles "
+                        "together and kick them apart at fine spacings). Default: negative pressures are set "
+                        "to 0 after each solve, as MPS does")
+    r.add_argument("--no-tension", dest="tension", action="store_false",
+                   help="set negative pressures to 0 after each PPE solve (the default)")
     r.add_argument("--preconditioner", choices=("two-level", "jacobi"), default="two-level",
                    help="PPE preconditioner: Jacobi plus an aggregate coarse correction, or Jacobi only")
     r.add_argument("--float32", action="store_true", help="single precision (default: float64)")
@@ -132,23 +155,26 @@ def run(args) -> int:
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
     from .plotting import plot_series, plot_snapshots
-    from .simulate import SimulationError, simulate
+    from .simulate import SimulationError, physics_for, simulate
 
     out = args.out or os.path.join("runs", scene.name)
     os.makedirs(out, exist_ok=True)
     failed = None
+    options = {**(PPE_SOURCES[args.ppe_source] if args.ppe_source else {}),
+               **(SURFACES[args.surface] if args.surface else {}),
+               **({} if args.tension is None else {"tension": args.tension})}
+    physics = physics_for(scene, **options)  # what the run uses: the scene's options, then these
     try:
         result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet, strict=args.strict,
-                          dtype=jax.numpy.float32 if args.float32 else None,
-                          **PPE_SOURCES[args.ppe_source],
-                          **({"tension": False} if args.no_tension else {}),
+                          dtype=jax.numpy.float32 if args.float32 else None, **options,
                           **({"coarse": None} if args.preconditioner == "jacobi" else {}))
     except SimulationError as exc:
         result, failed = exc.result, str(exc)
     summary = result.summary()
     summary["precision"] = "float32" if args.float32 else "float64"
-    summary["ppe_source"] = args.ppe_source
-    summary["tension"] = not args.no_tension
+    summary["ppe_source"] = _named(PPE_SOURCES, physics, ("source", "relaxation"))
+    summary["surface"] = _named(SURFACES, physics, ("surface_gradient", "dry_walls"))
+    summary["tension"] = physics.tension
     summary["preconditioner"] = args.preconditioner
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
@@ -176,6 +202,8 @@ def run(args) -> int:
     c, cg = summary["particles"], summary["cg"]
     rows = [
         ("scene", f"{scene.name}  dr={scene.dr:g} m  kernel={scene.kernel}  h/dr={scene.h_ratio:g}"),
+        ("model", f"PPE source {summary['ppe_source']}, surface {summary['surface']}, "
+                  f"tension {'yes' if summary['tension'] else 'no (p >= 0)'}"),
         ("particles", f"{c['total']} (fluid {c['fluid']}, wall {c['wall']}, dummy {c['dummy']})"
                       + (f"; paper {c['paper_total']}" if c["paper_total"] else "")),
         ("steps", f"{summary['steps']}  dt={summary['dt']:.3e} s  max CFL {summary['cfl_max']:.3f}"),

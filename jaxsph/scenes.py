@@ -55,6 +55,9 @@ class Scene:
         gauge_x: x of the water-height gauge (m from the left face).
         t_end: default end time [s].
         released: False for a tank at rest (hydrostatic); only changes reporting.
+        physics: ``((name, value), ...)`` options of ``step.Physics`` this scene runs with unless the
+            caller sets them (``simulate(..., **physics_kw)``, ``--ppe-source``, ``--surface``); empty:
+            the paper's method. A caller's ``source`` also replaces the scene's ``relaxation``.
     """
 
     name: str
@@ -68,6 +71,7 @@ class Scene:
     gauge_x: float | None = None
     t_end: float = 0.42
     released: bool = True
+    physics: tuple = ()
 
     def __post_init__(self):
         _check_positive("dr", self.dr, upper=min(self.column) / 4)
@@ -90,6 +94,8 @@ class Scene:
         if self.nu < 0 or not math.isfinite(self.nu):
             raise ValueError(f"nu: must be >= 0 m^2/s, got {self.nu!r}")
         _check_positive("t_end", self.t_end)
+        if not all(isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) for kv in self.physics):
+            raise ValueError(f"physics: expected ((name, value), ...) pairs of Physics options, got {self.physics!r}")
 
     def replace(self, **kw) -> "Scene":
         return dataclasses.replace(self, **kw)
@@ -259,10 +265,26 @@ def cruchaga(dr=0.008, **kw) -> Scene:
     return Scene("cruchaga", (0.114, 0.114), (0.42, 0.44), dr, **kw)
 
 
+#: the hydrostatic tank's model (``Scene.physics``): the continuity-density PPE source with 0.3 of the
+#: summation density's compression (``--ppe-source continuity``) and the consistent free surface
+#: (``--surface consistent``: corrected gradient on surface particles, dry walls)
+HYDROSTATIC_PHYSICS = (("source", "continuity"), ("relaxation", 0.3), ("surface_gradient", "corrected"),
+                       ("dry_walls", True))
+
+
 def hydrostatic(width=0.2, depth=0.4, dr=0.01, **kw) -> Scene:
-    """A tank of water at rest, filled wall to wall (``width`` x ``depth``, walls ``1.25 depth`` high)."""
+    """A tank of water at rest, filled wall to wall (``width`` x ``depth``, walls ``1.25 depth`` high).
+
+    It runs with ``HYDROSTATIC_PHYSICS``, not the paper's method, which cannot hold a free surface at rest
+    (0.2 x 0.4 m at dr = 0.01, 1 s: particles move 8.5 dr with the paper's method; 0.09 dr after 2 s with
+    these options, pressure within 0.85 % RMS of rho g (H - y)). Eq. (7) leaves a surface particle about
+    half the pressure support that balances gravity, and the paper's source reads the truncated
+    ``rho*`` of the second row (0.997 rho0) as an expansion growing like 1/dt^2. Pass ``physics=()``
+    for the paper's method.
+    """
     kw.setdefault("t_end", 1.0)
     kw.setdefault("released", False)
+    kw.setdefault("physics", HYDROSTATIC_PHYSICS)
     return Scene("hydrostatic", (width, depth), (width, 1.25 * depth), dr, **kw)
 
 

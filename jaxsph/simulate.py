@@ -26,7 +26,8 @@ from .pressure import make_aggregates
 from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step, with_coarse, with_neighbours
 
-__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES"]
+__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES",
+           "PAPER_METHOD"]
 
 #: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
 #: ``step.time_step``), from the stability suite on case 1 at dr = 0.008 (its "probe" rows run the
@@ -34,6 +35,9 @@ __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "s
 #: 2). Below 0.15 the paper's source, whose free-surface artefact grows like 1/dt^2, gains energy
 #: (4.1 % of the initial potential energy at 0.1; at 0.05, 146 % and non-finite values at t = 0.21 s);
 #: the continuity source is stable at 0.1 and gains 9.3 % at 0.05.
+#: the ``Physics`` options of the paper's method, where a scene or the defaults differ from it: the
+#: pressure keeps its tension, the summation-density source (eq. 14) and eq. (7) on the free surface
+PAPER_METHOD = {"tension": True, "source": "density", "surface_gradient": "symmetric", "dry_walls": False}
 CFL_RANGE = {"density": (0.15, 0.35), "mixed": (0.15, 0.35), "continuity": (0.1, 0.35)}
 CFL_MAX = max(hi for _, hi in CFL_RANGE.values())
 
@@ -59,13 +63,18 @@ COARSE_EVERY = 20
 
 
 def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
-    """The static physics of a scene: viscous only if ``nu > 0``, moving walls only with a gate.
+    """The static physics of a scene: viscous only if ``nu > 0``, moving walls only with a gate; the
+    scene's ``physics`` options, overridden by ``kw``.
 
     ``coarse``: side of the PPE's coarse-correction boxes in spacings (``pressure.Aggregates``, laid
     over the tank up to its wall height; enlarged so that there are at most ``COARSE_MAX_BOXES``);
     ``None``: Jacobi preconditioning only. The coarse matrix is recomputed every ``COARSE_EVERY`` steps
     (``coarse_every=...`` to change it).
     """
+    defaults = dict(scene.physics)
+    if "source" in kw:  # the caller's source comes with its own relaxation (or none)
+        defaults.pop("relaxation", None)
+    kw = {**defaults, **kw}
     boxes = None
     if coarse is not None:
         if not (isinstance(coarse, int) and not isinstance(coarse, bool) and coarse >= 4):
@@ -297,7 +306,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     t_end = scene.t_end if t_end is None else t_end
     if not (isinstance(t_end, (int, float)) and t_end > 0):
         raise ValueError(f"t_end: must be > 0 s, got {t_end!r}")
-    source = physics_kw.get("source", "density")
+    source = physics_kw.get("source", dict(scene.physics).get("source", "density"))
     lo, hi = CFL_RANGE.get(source, CFL_RANGE["density"])
     if not check_cfl:
         lo, hi = 1e-3, 1.0

@@ -11,7 +11,8 @@ the projection and the free-surface condition only remove energy, so a gain is a
 A tank at rest must also stay at rest (displacement and velocity bounds of its own). "wall stops"
 counts the particle-steps in which the wall guard (``step.Physics.walls``) stopped fluid at a wall face
 (shown next to "stable": the guard keeps such a run bounded, but the pressure alone did not). Rows named
-"probe: ..." run time steps that ``simulate`` rejects, with its range check off, to show why it does.
+"probe: ..." run what the defaults avoid, to show why: time steps that ``simulate`` rejects (with its
+range check off), the paper's pressure with tension, and the paper's method in a tank at rest.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cli import PPE_SOURCES
+from .cli import PPE_SOURCES, SURFACES
+from .simulate import PAPER_METHOD
 
 __all__ = ["Case", "CASES", "QUICK_CASES", "energy_gain", "run_case", "run_suite", "main"]
 
@@ -54,13 +56,14 @@ def _cases(quick: bool) -> list[Case]:
     tank = {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}
     t_rest = 0.3 if quick else 2.0
     c = [
-        Case("hydrostatic", "hydrostatic", tank, t_rest, what="tank at rest, the paper's method"),
-        Case("hydrostatic corrected", "hydrostatic", tank, t_rest, {"surface_gradient": "corrected", "dry_walls": True},
-             what="tank at rest, corrected surface gradient"),
-        Case("hydrostatic continuity", "hydrostatic", tank, t_rest, CONTINUITY,
-             what="tank at rest, PPE source on the continuity density"),
-        Case("hydrostatic no tension", "hydrostatic", tank, t_rest, {"tension": False},
-             what="tank at rest, negative pressures set to 0"),
+        Case("hydrostatic", "hydrostatic", tank, t_rest,
+             what="tank at rest, the scene's model: continuity source, consistent free surface"),
+        Case("probe: hydrostatic, the paper's method", "hydrostatic", tank, t_rest, PAPER_METHOD,
+             what="why the scene does not run the paper's method"),
+        Case("probe: hydrostatic, paper's source", "hydrostatic", tank, t_rest, PPE_SOURCES["paper"],
+             what="consistent free surface with the summation-density source"),
+        Case("probe: hydrostatic, paper's surface", "hydrostatic", tank, t_rest, SURFACES["paper"],
+             what="continuity source with eq. (7) on the free surface"),
     ]
     for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.15, 0.2, 0.35, 0.5)):
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
@@ -79,8 +82,9 @@ def _cases(quick: bool) -> list[Case]:
     c += [
         Case("tall column (aspect 4)", "dam-break", {"column": (0.1, 0.4), "tank": (0.6, 0.45), "dr": dr}, t1),
         Case("wide shallow (aspect 0.25)", "dam-break", {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1),
-        Case("wide shallow no tension", "dam-break", {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1,
-             {"tension": False}, what="negative pressures set to 0 (step.Physics.tension)"),
+        Case("probe: wide shallow, the paper's tension", "dam-break",
+             {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1, {"tension": True},
+             what="negative pressures kept (step.Physics.tension)"),
         Case("wide shallow continuity", "dam-break", {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1,
              CONTINUITY, what="PPE source on the continuity density"),
         Case("fast gate 5 m/s", "cruchaga", {"dr": dr, "gate_speed": 5.0}, 0.15 if quick else 0.35),
@@ -95,8 +99,8 @@ def _cases(quick: bool) -> list[Case]:
             Case("fine dr 0.002", "cruchaga", {"dr": 0.002}, 0.35),
             Case("fine dr 0.002 continuity", "cruchaga", {"dr": 0.002}, 0.35, CONTINUITY,
                  what="fine spacing, PPE source on the continuity density"),
-            Case("fine dr 0.002 no tension", "cruchaga", {"dr": 0.002}, 0.35, {"tension": False},
-                 what="fine spacing, negative pressures set to 0 (step.Physics.tension)"),
+            Case("probe: fine dr 0.002, the paper's tension", "cruchaga", {"dr": 0.002}, 0.35, {"tension": True},
+                 what="fine spacing, negative pressures kept (step.Physics.tension)"),
             Case("violent phase to 1.5 s", "koshizuka-oka", {"dr": dr}, 1.5,
                  what="impact on the right wall, overturning wave"),
         ]

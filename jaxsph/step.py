@@ -56,10 +56,17 @@ class Physics(eqx.Module):
             preconditioner: it changes the CG iteration count, not the solution.
         surface_gradient: pressure gradient on free-surface particles. ``"symmetric"`` (the paper,
             eq. 7, used everywhere). ``"corrected"``: the first-order consistent gradient
-            (``operators.corrected_gradient``) on free-surface particles only. With eq. (7) and p = 0 a
+            (``operators.corrected_gradient``) on free-surface particles only, divided by ``rho0``:
+            ``(grad p / rho)_i = B_i sum_j V_j (p_j - p_i) grad_i W_ij / rho0``. With eq. (7) and p = 0 a
             surface particle of a flat surface at rest gets about half the pressure support that balances
-            gravity (cubic spline, h = 1.2 dr), so the surface row sinks into the one below;
-            the corrected gradient balances it exactly for a linear pressure.
+            gravity (cubic spline, h = 1.2 dr), so the surface row sinks into the one below; the
+            corrected gradient balances it exactly for a linear pressure. It is divided by ``rho0``, not by
+            the surface particle's ``rho*``: the truncated support puts ``rho*`` at 0.78 ``rho0`` on a
+            flat surface (0.83 ``rho0`` beside a wall, whose dry rows fill part of the support), and
+            ``grad p / rho*`` would push the surface row up with 27 % of g (measured: a 0.2 x 0.4 m tank
+            at dr = 0.01 then moves 2.1 dr in 1 s; 0.13 dr with ``rho0``). Not momentum-conserving (the
+            pair forces are not antisymmetric): in a dam break it gains 0.3-0.9 % of the initial
+            potential energy, which is why it is not the default.
         source: the PPE source term.
             ``"density"`` (the paper, eq. 14): ``(rho0 - rho*) / (rho0 dt^2)`` with the summation density
             ``rho*``. Near a free surface ``rho*`` is low because the kernel support is cut off, not
@@ -85,14 +92,15 @@ class Physics(eqx.Module):
             the wall pressure at the water line then exceeds the fluid's and pushes the corner
             particles off the wall (seen in a hydrostatic tank). Also keeps dry walls out of the
             corrected surface gradient.
-        tension: ``True`` (the paper): the pressure is the PPE's solution, negative where the source
-            reads an expansion. ``False``: ``p <- max(p, 0)`` after the solve (no tension, as in the MPS
-            method of Koshizuka & Oka), before the gradient and the carried pressure. With eq. (14) an
-            interior particle whose ``rho*`` is just below ``rho0`` (but above ``beta rho0``) gets a
-            tension ``~ (rho0 - rho*) / dt^2`` that pulls its neighbours together; the next step reads
-            their compression as a large positive pressure and throws them apart (case 2 at dr = 0.003,
-            t = 0.1863 s: -7.8 kPa, then +41 kPa, 4 m/s, +7.8 % of the initial potential energy in
-            one step). Without tension that run gains nothing.
+        tension: ``False`` (the default): ``p <- max(p, 0)`` after the solve (no tension, as in the MPS
+            method of Koshizuka & Oka), before the gradient and the carried pressure. ``True`` (the
+            paper): the pressure is the PPE's solution, negative where the source reads an expansion.
+            With eq. (14) an interior particle whose ``rho*`` is just below ``rho0`` (but above
+            ``beta rho0``) gets a tension ``~ (rho0 - rho*) / dt^2`` that pulls its neighbours together;
+            the next step reads their compression as a large positive pressure and throws them apart
+            (case 2 at dr = 0.003, t = 0.1863 s: -7.8 kPa, then +41 kPa, 4 m/s, +7.8 % of the initial
+            potential energy in one step). Whether it happens depends on round-off; without tension none
+            of the measured runs gains energy (stability suite, README).
         walls: ``(x_left, x_right, y_floor, y_top)`` of a rectangular tank: the lines of the wall rows'
             centres and the wall top [m] (``simulate.physics_for`` sets them). A fluid particle whose
             step would carry its centre from inside across a wall row below the top (or across the
@@ -121,7 +129,7 @@ class Physics(eqx.Module):
     source: str = eqx.field(static=True, default="density")
     relaxation: float | None = eqx.field(static=True, default=None)
     dry_walls: bool = eqx.field(static=True, default=False)
-    tension: bool = eqx.field(static=True, default=True)
+    tension: bool = eqx.field(static=True, default=False)
     walls: tuple[float, float, float, float] | None = eqx.field(
         static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
 
@@ -334,7 +342,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
         if physics.surface_gradient == "corrected":
             use = (fl | system.wet) if physics.dry_walls else None
-            corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / rho_star[:, None]
+            corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / physics.rho0
             grad_p = jnp.where(free[:, None], corrected, grad_p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)

@@ -61,3 +61,24 @@ def test_ppe_source_option_reaches_the_physics():
         physics = physics_for(scene, **kw)
         assert physics.source == {"paper": "density"}.get(name, name)
         assert physics.relaxation == kw.get("relaxation")
+
+
+def test_surface_option_and_the_scene_model_reach_the_summary(tmp_path, capsys):
+    """``--surface``/``--ppe-source`` default to the scene's model, and summary.json names what ran."""
+    from jaxsph import dam_break
+    from jaxsph.cli import SURFACES
+    from jaxsph.simulate import physics_for
+
+    scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01)
+    for name, kw in SURFACES.items():
+        physics = physics_for(scene, **kw)
+        assert (physics.surface_gradient, physics.dry_walls) == (kw["surface_gradient"], kw["dry_walls"])
+    assert main(["run", "hydrostatic", "--column", "0.1", "0.1", "--dr", "0.02", "--t-end", "0.02",
+                 "--out", str(tmp_path), "--quiet"]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert (s["ppe_source"], s["surface"], s["tension"]) == ("continuity", "consistent", False)
+    assert main(["run", "hydrostatic", "--column", "0.1", "0.1", "--dr", "0.02", "--t-end", "0.02",
+                 "--ppe-source", "paper", "--surface", "paper", "--out", str(tmp_path), "--quiet"]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert (s["ppe_source"], s["surface"]) == ("paper", "paper")
+    assert "PPE source paper, surface paper" in capsys.readouterr().out

@@ -7,15 +7,14 @@ import pytest
 
 from jaxsph import FLUID, Grid, Params, State, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
 from jaxsph.diagnostics import DATASETS, compare
-from jaxsph.simulate import physics_for
+from jaxsph.simulate import PAPER_METHOD, physics_for
 
 RHO, G = 1000.0, 9.81
 
 
-@pytest.mark.xfail(strict=True, reason="known: the free surface beside the side walls is not at rest; "
-                   "after 1 s particles have moved several dr with the paper's source, ~2 dr with "
-                   "--ppe-source continuity (issue 2 closing notes)")
 def test_hydrostatic_tank_at_rest():
+    """The issue's criterion at the scene's defaults (``scenes.HYDROSTATIC_PHYSICS``: continuity source,
+    consistent free surface). Measured when written: 0.07 dr, pressure 0.85 % RMS after 1 s."""
     scene = hydrostatic(width=0.2, depth=0.4, dr=0.01)
     r = simulate(scene, t_end=1.0, dt_out=0.05, progress=False)
     P = r.state.particles
@@ -27,6 +26,29 @@ def test_hydrostatic_tank_at_rest():
     rms = np.sqrt(np.mean((p[f] - exact[f]) ** 2)) / (RHO * G * scene.column[1])
     assert rms < 0.02
     assert np.max(np.linalg.norm(pos - pos0, axis=1)[f]) < 0.5 * scene.dr
+    # the paper's free surface (eq. 7 on surface particles, wall rows above the water coupled) does not
+    # hold it: measured 1.9 dr with the continuity source
+    q = simulate(scene, t_end=1.0, dt_out=0.05, progress=False, surface_gradient="symmetric", dry_walls=False)
+    assert np.max(np.linalg.norm(np.asarray(q.state.particles.pos) - pos0, axis=1)[f]) > scene.dr
+
+
+def test_scene_physics_are_defaults_the_caller_overrides():
+    from jaxsph.scenes import HYDROSTATIC_PHYSICS
+
+    tank = hydrostatic(dr=0.02)
+    assert tank.physics == HYDROSTATIC_PHYSICS
+    ph = physics_for(tank)
+    assert (ph.source, ph.relaxation, ph.surface_gradient, ph.dry_walls) == ("continuity", 0.3, "corrected", True)
+    ph = physics_for(tank, source="density")  # the caller's source drops the scene's relaxation
+    assert (ph.source, ph.relaxation, ph.surface_gradient) == ("density", None, "corrected")
+    ph = physics_for(koshizuka_oka(dr=0.008))  # the laboratory cases: the paper's method without tension
+    assert (ph.source, ph.relaxation, ph.surface_gradient, ph.dry_walls, ph.tension) == \
+        ("density", None, "symmetric", False, False)
+    ph = physics_for(tank, **PAPER_METHOD)
+    assert (ph.source, ph.relaxation, ph.surface_gradient, ph.dry_walls, ph.tension) == \
+        ("density", None, "symmetric", False, True)
+    with pytest.raises(ValueError, match="physics"):
+        hydrostatic(dr=0.02, physics=("source", "density"))
 
 
 def test_short_dam_break_conserves_mass_and_stays_in_tank():
@@ -181,8 +203,8 @@ def test_first_step_pressure_and_the_time_step(source):
     the accumulated continuity density corrects that within a few steps (1.7 % at t = 0.05 s)."""
     from jaxsph.simulate import setup
 
-    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01, nu=0.0)
-    physics = physics_for(scene, source=source)
+    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01, nu=0.0, physics=())  # the paper's model
+    physics = physics_for(scene, source=source, tension=True)  # the solved pressure, negative parts kept
     _, _, dt = setup(scene, 1.0, 0.05)
     P = scene.particles()
     f = np.asarray(P.kind) == FLUID
@@ -253,7 +275,7 @@ def test_no_tension_clamps_the_solved_pressure_and_nothing_else():
     exactly that solution clamped at 0 (and its gradient moves the particles)."""
     from jaxsph.simulate import setup
 
-    scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0)
+    scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0, physics=())  # the paper's model
     _, _, dt = setup(scene, 1.0, 0.05)
     P, params = scene.particles(), Params(1.2, 0.0)
     out = {}

@@ -54,7 +54,9 @@ def test_single_step_gradient_matches_finite_differences():
     """One step: the pressure-weighted mean height sum p y / sum p depends on h through the kernel,
     the masses and the PPE solve; AD (implicit CG adjoint) against central differences within 1e-4."""
     scene = dam_break(**SMALL, kernel="cubic+wendland")
-    physics = physics_for(scene, tol=1e-13)
+    # the paper's pressure: from rest the default clamp (no tension) zeroes this first step's pressure
+    # (the source's free-surface artefact makes the whole solution negative), leaving nothing to compare
+    physics = physics_for(scene, tol=1e-13, tension=True)
     grid = scene.grid(0.01, 1.5)
     step = make_step(physics, grid, 5e-4)
 
