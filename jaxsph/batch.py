@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .neighbours import make_grid
-from .simulate import diagnostics, physics_for, rollout, setup
+from .simulate import CFL_DEFAULT, diagnostics, physics_for, rollout, setup
 from .step import Params, State, make_step, with_neighbours
 
 __all__ = ["BatchResult", "run_spacings"]
@@ -62,7 +62,7 @@ class BatchResult:
         return out
 
 
-def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, batched: bool = True,
+def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float = CFL_DEFAULT, batched: bool = True,
                  progress: bool = False, **physics_kw) -> BatchResult:
     """Run ``scene_fn(dr=d)`` for every ``d`` in ``drs`` to ``t_end``, batched with ``jax.vmap`` (or one
     after the other with ``batched=False``), with a common capacity, grid and time step. The wall guard

@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from .simulate import CFL_RANGE
+from .simulate import CFL_DEFAULT, CFL_RANGE
 
 __all__ = ["add_arguments", "run_from_args", "runs_table", "breakdown", "levers", "scaling"]
 
@@ -210,13 +210,19 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
 PARTS = ("runs", "largest-step", "breakdown", "levers", "scaling")
 #: the largest Courant number ``simulate`` accepts for the paper's PPE source
 LARGEST_CFL = CFL_RANGE["density"][1]
+#: case 1 at dr = 0.003 is also timed at these Courant numbers (``largest-step``): a larger step inside
+#: the enforced range, and the limit itself
+LARGER_CFLS = (0.35, LARGEST_CFL)
 
 LEVERS = (
-    ("default (two-level PCG, tol 1e-6, cfl 0.2, float64, 24 steps per frame, coarse matrix every 20 steps)", {}),
+    ("default (two-level PCG, tol 1e-5, cfl 0.2, no tension, float64, 24 steps per frame, coarse matrix every "
+     "20 steps)", {}),
     ("Jacobi-only PCG", {"coarse": None}),
-    ("CG tol 1e-5", {"tol": 1e-5}),
+    ("CG tol 1e-6 (the default before 2026-12-15)", {"tol": 1e-6}),
     ("CG tol 1e-4", {"tol": 1e-4}),
     ("cfl 0.35 (larger step)", {"cfl": 0.35}),
+    ("cfl 0.5 (the largest the code allows)", {"cfl": 0.5}),
+    ("the paper's pressure with tension", {"tension": True}),
     ("float32", {"dtype": "float32"}),
     ("one step per compiled call (host round trip every step)", {"dt_out": "dt"}),
     ("two neighbour searches per step (no carried list)", {"carry_neighbours": False}),
@@ -347,8 +353,10 @@ def _markdown(res: dict) -> str:
     out = [f"# Benchmark\n\nMachine: {m['cpus']} CPU cores ({m['processor']}), {m['platform']}; jax {m['jax']}, "
            f"backend {m['backend']} ({', '.join(m['devices'])}); XLA_FLAGS `{m['xla_flags']}`. "
            f"Wall time of the last call {res['wall_s']:.0f} s (parts: {', '.join(res.get('parts_run', []))}).\n"]
-    for key, title in (("runs", "Runs to the standard end times"),
-                       ("runs_largest_step", f"Case 1 at the largest time step the code allows (cfl {LARGEST_CFL})")):
+    titles = [("runs", f"Runs to the standard end times (default cfl {CFL_DEFAULT})")]
+    titles += [(f"runs_cfl_{cfl:g}", f"Case 1 at cfl {cfl:g}" + (" (the largest the code allows)" if cfl == LARGEST_CFL
+                                                                 else "")) for cfl in LARGER_CFLS]
+    for key, title in titles:
         if not res.get(key):
             continue
         out.append(f"\n## {title} (median of {res['repeats']})\n")
@@ -449,10 +457,11 @@ def run_from_args(args) -> int:
         else:
             res["runs"] = runs_table(repeats=args.repeats)
     if "largest-step" in parts:
-        print(f"[benchmark] case 1 at cfl {LARGEST_CFL}", flush=True)
-        res["runs_largest_step"] = runs_table(cases=("koshizuka-oka",), spacings=(0.02,) if args.quick else (0.003,),
-                                              repeats=args.repeats, t_end=0.05 if args.quick else None,
-                                              cfl=LARGEST_CFL)
+        res.pop("runs_largest_step", None)  # the single-CFL table of earlier versions
+        for cfl in LARGER_CFLS:
+            print(f"[benchmark] case 1 at cfl {cfl}", flush=True)
+            res[f"runs_cfl_{cfl:g}"] = runs_table(cases=("koshizuka-oka",), spacings=(0.02,) if args.quick else (0.003,),
+                                                  repeats=args.repeats, t_end=0.05 if args.quick else None, cfl=cfl)
     if "breakdown" in parts:
         print("[benchmark] per-step breakdown", flush=True)
         scene = koshizuka_oka(dr=0.02 if args.quick else 0.003)

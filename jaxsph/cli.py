@@ -8,6 +8,8 @@ import json
 import os
 import sys
 
+from .simulate import CFL_DEFAULT, CFL_RANGE
+
 SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic")
 #: ``--ppe-source`` name -> the ``Physics`` options it sets (``step.Physics.source``)
 PPE_SOURCES = {
@@ -53,9 +55,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--gate-speed", type=float, default=None,
                    help="gate lifting speed [m/s] (default: none for dam-break, 0.86 for cruchaga)")
     r.add_argument("--nu", type=float, default=None, help="kinematic viscosity [m^2/s] (0: inviscid)")
-    r.add_argument("--cfl", type=float, default=0.2,
-                   help="Courant number of the time-step rule (allowed 0.15-0.35; 0.1-0.35 with --ppe-source "
-                        "continuity)")
+    r.add_argument("--cfl", type=float, default=CFL_DEFAULT,
+                   help="Courant number of the time-step rule (allowed: "
+                        + "; ".join(f"{lo}-{hi} with the {'paper' if s == 'density' else s} source"
+                                    for s, (lo, hi) in CFL_RANGE.items()) + ")")
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
                    help="PPE right-hand side: the paper's density-invariant eq. (14) on the summation "
                         "density; the mixed velocity-divergence + relaxed (0.05) density source; or eq. (14) "

@@ -285,7 +285,7 @@ def pcg(matvec, b, x0, precondition, tol: float, maxiter: int):
     return x, k, jnp.linalg.norm(r) / jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
 
 
-def solve_ppe(system: PoissonSystem, b, x0, tol: float = 1e-6, maxiter: int = 1000, method: str = "pcg"):
+def solve_ppe(system: PoissonSystem, b, x0, tol: float = 1e-5, maxiter: int = 1000, method: str = "pcg"):
     """Solve ``A u = b`` matrix-free; returns ``(p, info)`` with ``p = P u`` for every particle.
 
     ``method="pcg"`` (default): the preconditioned CG above (``PoissonSystem.precondition``: Jacobi,

@@ -27,7 +27,7 @@ from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step, with_coarse, with_neighbours
 
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES",
-           "PAPER_METHOD"]
+           "PAPER_METHOD", "CFL_DEFAULT"]
 
 #: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
 #: ``step.time_step``), from the stability suite on case 1 at dr = 0.008 (its "probe" rows run the
@@ -38,7 +38,17 @@ __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "s
 #: the ``Physics`` options of the paper's method, where a scene or the defaults differ from it: the
 #: pressure keeps its tension, the summation-density source (eq. 14) and eq. (7) on the free surface
 PAPER_METHOD = {"tension": True, "source": "density", "surface_gradient": "symmetric", "dry_walls": False}
-CFL_RANGE = {"density": (0.15, 0.35), "mixed": (0.15, 0.35), "continuity": (0.1, 0.35)}
+#: the Courant number of the time-step rule when none is given (``simulate``, ``--cfl``), with a margin
+#: of 2.5 to the enforced limit. Larger steps are faster and stable in the dam breaks (case 1 at
+#: dr = 0.003: 2016 / 1344 steps at 0.2 / 0.3, mean density error at most 0.45 / 0.47 %), but the
+#: hydrostatic tank's start-up transient grows with dt: surface speeds after 2 s of 0.67e-3 / 1.3e-3
+#: sqrt(gH) at 0.2 / 0.3 (the stability suite's bound is 1e-3), and at dr = 0.008 the mean density error
+#: of case 1 reaches 0.95 % at 0.3 (1.35 % at 0.5, over the 1 % target)
+CFL_DEFAULT = 0.2
+#: the Courant numbers ``simulate`` accepts per PPE source (the stability suite, ``stability.py``): the
+#: paper's source is stable from 0.15 (below, its free-surface artefact gains energy) to 0.5 (no energy
+#: gain, no fluid through a wall, at most 3 wall-guard stops on both cases at dr = 0.004 and 0.008)
+CFL_RANGE = {"density": (0.15, 0.5), "mixed": (0.15, 0.35), "continuity": (0.1, 0.35)}
 CFL_MAX = max(hi for _, hi in CFL_RANGE.values())
 
 
@@ -92,7 +102,7 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
                    moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
 
 
-def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2):
+def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float = CFL_DEFAULT):
     """Time stepping of a run: ``(n_frames, n_sub, dt)`` with ``n_frames * n_sub * dt = t_end``."""
     n_frames = max(1, math.ceil(t_end / dt_out - 1e-9))
     dt_max = time_step(scene.h_ratio * scene.dr, scene.velocity_scale, scene.nu, scene.nu > 0, cfl,
@@ -278,7 +288,7 @@ def _progress(msg):
 
 
 def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None = None,
-             dt_out: float = 0.005, cfl: float = 0.2, capacity: int | None = None,
+             dt_out: float = 0.005, cfl: float = CFL_DEFAULT, capacity: int | None = None,
              grid: Grid | None = None, snapshot_times=None, progress: bool = True,
              max_regrow: int = 8, dtype=None, strict: bool = False, carry_neighbours: bool = True,
              check_cfl: bool = True, **physics_kw) -> Result:
@@ -312,8 +322,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         lo, hi = 1e-3, 1.0
     if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
         raise ValueError(f"cfl: {cfl!r} outside the allowed range [{lo}, {hi}] for the PPE source {source!r} "
-                         f"(the stability suite: above {hi} particles are pushed through a wall at the impact, "
-                         f"below {lo} the source gains energy; the default is 0.2)")
+                         f"(the stability suite: below {lo} the source gains energy; the default is {CFL_DEFAULT})")
     if not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
         raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")
     params = params or Params(scene.h_ratio, scene.nu)

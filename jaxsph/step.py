@@ -48,6 +48,8 @@ class Physics(eqx.Module):
         viscous: include the laminar viscous term (eq. 8).
         moving_walls: the scene has walls with prescribed motion.
         tol, maxiter: CG relative tolerance and iteration limit;  solver: ``"pcg"`` or ``"jax"``.
+            ``tol = 1e-5``: case 1 at dr = 0.003 needs 47 instead of 56 CG iterations per step (median)
+            than at 1e-6, with the same front (10.65 % MRE) and mean density error (0.47 / 0.45 %).
         coarse: the aggregates of the two-level preconditioner (``pressure.Aggregates``); ``None``:
             Jacobi only (``simulate.physics_for`` sets boxes of ``COARSE_BOX`` spacings over the tank).
         coarse_every: a state that carries the coarse matrix (``State.coarse``, started by
@@ -120,7 +122,7 @@ class Physics(eqx.Module):
     beta: float = eqx.field(static=True, default=0.98)
     viscous: bool = eqx.field(static=True, default=True)
     moving_walls: bool = eqx.field(static=True, default=False)
-    tol: float = eqx.field(static=True, default=1e-6)
+    tol: float = eqx.field(static=True, default=1e-5)
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
     coarse: Aggregates | None = eqx.field(static=True, default=None)

@@ -90,8 +90,8 @@ def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_flui
     from jaxsph import time_step
     from jaxsph.simulate import CFL_RANGE
 
-    for cfl in (0.1, 0.5):
-        with pytest.raises(ValueError, match=r"cfl: .* outside the allowed range \[0.15, 0.35\] for the PPE source 'density'"):
+    for cfl in (0.1, 0.6):
+        with pytest.raises(ValueError, match=r"cfl: .* outside the allowed range \[0.15, 0.5\] for the PPE source 'density'"):
             simulate(dam_break(**SMALL), progress=False, t_end=0.02, cfl=cfl)
     lo = CFL_RANGE["continuity"][0]
     r = simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=lo, source="continuity", relaxation=0.3)
@@ -99,7 +99,7 @@ def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_flui
     with pytest.raises(ValueError, match="for the PPE source 'continuity'"):
         simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=0.5 * lo, source="continuity", relaxation=0.3)
     # the stability suite's probes measure outside the range with the check off
-    assert simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=0.5, check_cfl=False).completed
+    assert simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=0.7, check_cfl=False).completed
     h = 0.012
     assert time_step(h, 2.0, 0.0, False, 0.2, wall_speed=1.0) == 0.2 * h / 2.0  # a slow gate: the fluid rules
     assert time_step(h, 2.0, 0.0, False, 0.2, wall_speed=50.0) == 0.5 * h / 50.0  # a very fast one: its own bound
