@@ -57,7 +57,7 @@ class Scene:
         released: False for a tank at rest (hydrostatic); only changes reporting.
         physics: ``((name, value), ...)`` options of ``step.Physics`` this scene runs with unless the
             caller sets them (``simulate(..., **physics_kw)``, ``--ppe-source``, ``--surface``); empty:
-            the paper's method. A caller's ``source`` also replaces the scene's ``relaxation``.
+            the package's defaults. A caller's ``source`` also replaces the scene's ``relaxation``.
     """
 
     name: str
@@ -276,11 +276,11 @@ def hydrostatic(width=0.2, depth=0.4, dr=0.01, **kw) -> Scene:
     """A tank of water at rest, filled wall to wall (``width`` x ``depth``, walls ``1.25 depth`` high).
 
     It runs with ``HYDROSTATIC_PHYSICS``, not the paper's method, which cannot hold a free surface at rest
-    (0.2 x 0.4 m at dr = 0.01, 1 s: particles move 8.5 dr with the paper's method; 0.09 dr after 2 s with
+    (0.2 x 0.4 m at dr = 0.01, 1 s: particles move 8.5 dr with the paper's method; 0.06 dr after 2 s with
     these options, pressure within 0.85 % RMS of rho g (H - y)). Eq. (7) leaves a surface particle about
     half the pressure support that balances gravity, and the paper's source reads the truncated
-    ``rho*`` of the second row (0.997 rho0) as an expansion growing like 1/dt^2. Pass ``physics=()``
-    for the paper's method.
+    ``rho*`` of the second row (0.997 rho0) as an expansion growing like 1/dt^2. ``physics=()`` runs the
+    package's defaults; ``simulate(..., **simulate.PAPER_METHOD)`` the paper's method.
     """
     kw.setdefault("t_end", 1.0)
     kw.setdefault("released", False)

@@ -29,25 +29,22 @@ from .step import Params, Physics, State, make_step, n_substeps, time_step, with
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES",
            "PAPER_METHOD", "CFL_DEFAULT"]
 
-#: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
-#: ``step.time_step``), from the stability suite on case 1 at dr = 0.008 (its "probe" rows run the
-#: rejected values). At 0.5 particles reach the right wall's rows at the impact (the wall guard stops
-#: 2). Below 0.15 the paper's source, whose free-surface artefact grows like 1/dt^2, gains energy
-#: (4.1 % of the initial potential energy at 0.1; at 0.05, 146 % and non-finite values at t = 0.21 s);
-#: the continuity source is stable at 0.1 and gains 9.3 % at 0.05.
 #: the ``Physics`` options of the paper's method, where a scene or the defaults differ from it: the
 #: pressure keeps its tension, the summation-density source (eq. 14) and eq. (7) on the free surface
 PAPER_METHOD = {"tension": True, "source": "density", "surface_gradient": "symmetric", "dry_walls": False}
 #: the Courant number of the time-step rule when none is given (``simulate``, ``--cfl``), with a margin
 #: of 2.5 to the enforced limit. Larger steps are faster and stable in the dam breaks (case 1 at
 #: dr = 0.003: 2016 / 1344 steps at 0.2 / 0.3, mean density error at most 0.45 / 0.47 %), but the
-#: hydrostatic tank's start-up transient grows with dt: surface speeds after 2 s of 0.67e-3 / 1.3e-3
+#: hydrostatic tank's start-up transient grows with dt: surface speeds after 2 s of 0.65e-3 / 1.3e-3
 #: sqrt(gH) at 0.2 / 0.3 (the stability suite's bound is 1e-3), and at dr = 0.008 the mean density error
 #: of case 1 reaches 0.95 % at 0.3 (1.35 % at 0.5, over the 1 % target)
 CFL_DEFAULT = 0.2
-#: the Courant numbers ``simulate`` accepts per PPE source (the stability suite, ``stability.py``): the
-#: paper's source is stable from 0.15 (below, its free-surface artefact gains energy) to 0.5 (no energy
-#: gain, no fluid through a wall, at most 3 wall-guard stops on both cases at dr = 0.004 and 0.008)
+#: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
+#: ``step.time_step``), from the stability suite (its "probe" rows run outside the range with the check
+#: off) and runs of both cases: below 0.15 the paper's source, whose free-surface artefact grows like
+#: 1/dt^2, gains energy; up to 0.5 it is stable without tension (no energy gain, no fluid through a
+#: wall, at most 3 wall-guard stops on both cases at dr = 0.004 and 0.008); the continuity source is
+#: stable at 0.1 and gains energy at 0.05
 CFL_RANGE = {"density": (0.15, 0.5), "mixed": (0.15, 0.35), "continuity": (0.1, 0.35)}
 CFL_MAX = max(hi for _, hi in CFL_RANGE.values())
 

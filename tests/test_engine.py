@@ -203,7 +203,7 @@ def test_first_step_pressure_and_the_time_step(source):
     the accumulated continuity density corrects that within a few steps (1.7 % at t = 0.05 s)."""
     from jaxsph.simulate import setup
 
-    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01, nu=0.0, physics=())  # the paper's model
+    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01, nu=0.0, physics=())  # the dam breaks' model
     physics = physics_for(scene, source=source, tension=True)  # the solved pressure, negative parts kept
     _, _, dt = setup(scene, 1.0, 0.05)
     P = scene.particles()
@@ -275,7 +275,7 @@ def test_no_tension_clamps_the_solved_pressure_and_nothing_else():
     exactly that solution clamped at 0 (and its gradient moves the particles)."""
     from jaxsph.simulate import setup
 
-    scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0, physics=())  # the paper's model
+    scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0, physics=())  # the dam breaks' model
     _, _, dt = setup(scene, 1.0, 0.05)
     P, params = scene.particles(), Params(1.2, 0.0)
     out = {}
