@@ -101,8 +101,8 @@ class Physics(eqx.Module):
             ``beta rho0``) gets a tension ``~ (rho0 - rho*) / dt^2`` that pulls its neighbours together;
             the next step reads their compression as a large positive pressure and throws them apart
             (case 2 at dr = 0.003, t = 0.1863 s: -7.8 kPa, then +41 kPa, 4 m/s, +7.8 % of the initial
-            potential energy in one step). Whether it happens depends on round-off; without tension none
-            of the measured runs gains energy (stability suite, README).
+            potential energy in one step). Whether it happens depends on round-off; without tension no
+            measured run gains more than 0.09 % (stability suite, benchmark, README).
         walls: ``(x_left, x_right, y_floor, y_top)`` of a rectangular tank: the lines of the wall rows'
             centres and the wall top [m] (``simulate.physics_for`` sets them). A fluid particle whose
             step would carry its centre from inside across a wall row below the top (or across the
