@@ -25,12 +25,11 @@ SURFACES = {
 
 
 def _named(table: dict, physics, keys) -> str:
-    """The name in ``table`` whose options ``physics`` has (else the options themselves)."""
-    have = {k: getattr(physics, k) for k in keys}
+    """The first name in ``table`` whose options ``physics`` has (else its ``keys`` written out)."""
     for name, opts in table.items():
-        if all(have[k] == opts.get(k, None if k == "relaxation" else have[k]) for k in keys):
+        if all(getattr(physics, k) == v for k, v in opts.items()):
             return name
-    return ", ".join(f"{k}={v}" for k, v in have.items())
+    return ", ".join(f"{k}={getattr(physics, k)}" for k in keys)
 
 
 def _parser() -> argparse.ArgumentParser:

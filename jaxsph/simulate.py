@@ -313,8 +313,9 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     t_end = scene.t_end if t_end is None else t_end
     if not (isinstance(t_end, (int, float)) and t_end > 0):
         raise ValueError(f"t_end: must be > 0 s, got {t_end!r}")
-    source = physics_kw.get("source", dict(scene.physics).get("source", "density"))
-    lo, hi = CFL_RANGE.get(source, CFL_RANGE["density"])
+    physics = physics_for(scene, **physics_kw)  # the scene's options, then the caller's (no compilation)
+    source = physics.source
+    lo, hi = CFL_RANGE[source]
     if not check_cfl:
         lo, hi = 1e-3, 1.0
     if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
@@ -326,7 +327,6 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     if dtype is not None:  # every traced value in the run's precision (no silent promotion to float64)
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl)
-    physics = physics_for(scene, **physics_kw)
     grid = grid or scene.grid(t_end)
     state = State(scene.particles(params.h_ratio, capacity, dtype, params.kernel_weight),
                   jnp.zeros((), dtype or float))

@@ -179,18 +179,23 @@ def _at_rest(r) -> dict:
             "pressure_rms": rms}
 
 
+def _energy(r) -> np.ndarray:
+    """The fluid's kinetic + potential energy at the frames of ``Result`` ``r``."""
+    return np.asarray(r.kinetic) + np.asarray(r.potential)
+
+
 def energy_gain(r) -> float | None:
     """The largest rise of the fluid's kinetic + potential energy above its initial value over the
     frames of ``Result`` ``r``, as a fraction of the initial potential energy (None without frames).
     No work is done on the fluid (walls are fixed or slide along it), so a gain is numerical."""
-    e = np.asarray(r.kinetic) + np.asarray(r.potential)
+    e = _energy(r)
     pe0 = float(r.potential[0])
     return float(np.max(e - e[0])) / pe0 if len(e) > 1 and pe0 > 0 else None
 
 
 def _record(r) -> dict:
     """Numbers of one ``Result``."""
-    e = np.asarray(r.kinetic) + np.asarray(r.potential)
+    e = _energy(r)
     gain = energy_gain(r)
     cg = r.cg_stats()
     de = r.steps.get("density_error_abs", r.steps["density_error"])
