@@ -350,7 +350,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
 
     def snap(st):
         P = st.particles
-        return {"t": float(st.t), "pos": np.asarray(P.pos), "p": np.asarray(P.p), "kind": np.asarray(P.kind)}
+        return {"t": float(st.t), "pos": np.asarray(P.pos), "vel": np.asarray(P.vel), "p": np.asarray(P.p),
+                "kind": np.asarray(P.kind)}
 
     frame = compiled(grid)
     series, infos = [np.asarray(diagnostics(state.particles, scene)).tolist()], []

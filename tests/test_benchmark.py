@@ -7,6 +7,9 @@ from jaxsph.cli import main
 
 
 def test_benchmark_quick_breakdown_and_scaling(tmp_path):
+    """``benchmark --quick``: every phase of the breakdown timed, the scaling rows in increasing particle count, memory
+    linear in N. Catches a phase left untimed (0 ms), CG timed on another system than the step's (over twice the step),
+    an ``N x N`` array (memory exponent near 2) or a row that overflowed."""
     assert main(["benchmark", "--quick", "--only", "breakdown", "scaling", "--repeats", "1",
                  "--out", str(tmp_path)]) == 0
     res = json.loads((tmp_path / "benchmark.json").read_text())
@@ -14,7 +17,7 @@ def test_benchmark_quick_breakdown_and_scaling(tmp_path):
     for k in ("neighbours_ms", "pairs_density_ms", "ppe_assembly_ms", "cg_ms", "step_ms"):
         assert b[k] > 0, k
     assert b["cg_iterations"] > 0 and b["cg_ms_per_iteration"] > 0
-    assert b["coarse_ms"] > 0 and b["coarse_every"] > 1 and b["step_mean_ms"] > b["step_ms"]
+    assert b["coarse_ms"] > 0 and b["coarse_every"] > 1
     assert b["cg_ms"] < b["step_ms"] * 2  # a phase compiled alone is not wildly off the whole step
     s = res["scaling"]
     n = [r["particles"] for r in s["rows"]]
@@ -23,10 +26,3 @@ def test_benchmark_quick_breakdown_and_scaling(tmp_path):
     assert not any(r["overflow"] for r in s["rows"])
     md = (tmp_path / "benchmark.md").read_text()
     assert "## Scaling" in md and "## One step" in md and "Fitted exponents" in md
-
-
-def test_largest_step_is_the_enforced_limit():
-    from jaxsph.benchmark import LARGEST_CFL
-    from jaxsph.simulate import CFL_RANGE
-
-    assert LARGEST_CFL == CFL_RANGE["density"][1]

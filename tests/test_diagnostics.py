@@ -9,6 +9,8 @@ from jaxsph.particles import WALL
 
 
 def test_front_and_level_of_the_initial_column():
+    """Catches a front without the half spacing or over non-fluid particles, a level at the top particles' centres
+    (half a spacing low) or at another fraction than 1/2, or a gauge beyond the column that is not dry."""
     s = koshizuka_oka(dr=0.004)
     P = s.particles()
     W, H = s.n_cols[0] * s.dr, s.n_cols[1] * s.dr
@@ -19,6 +21,8 @@ def test_front_and_level_of_the_initial_column():
 
 
 def test_level_ignores_spray_and_walls():
+    """A 0.1 m block with a droplet and a close pair of wall particles above it on the line. Catches a level that counts
+    wall particles (the pair reaches c = 0.65) or a threshold well below 1/2 (the droplet: 0.44)."""
     dr = 0.01
     g = (np.arange(10) + 0.5) * dr
     pos = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)  # a 0.1 x 0.1 block
@@ -29,6 +33,8 @@ def test_level_ignores_spray_and_walls():
 
 
 def test_error_measures():
+    """Eqs. (20)-(21) on hand-computed points. Catches an MRE not in percent, an RMSE without the root, an NRMSE over
+    another span than the data's max - min, or e = 0 points kept in the MRE (a division by zero)."""
     e = errors([1.0, 2.0, 4.0], [1.1, 1.8, 4.0])
     assert e["mre"] == pytest.approx(100 * (0.1 + 0.1 + 0) / 3)
     assert e["rmse"] == pytest.approx(np.sqrt((0.01 + 0.04) / 3))
@@ -37,6 +43,8 @@ def test_error_measures():
 
 
 def test_data_files_load_and_bad_files_are_named(tmp_path):
+    """Catches a packaged data file missing, short or with times out of order, and a malformed or missing file that
+    raises something other than a ``ValueError`` naming the data file."""
     for d in DATASETS.values():
         T, V = d.load()
         assert len(T) >= 4 and np.all(np.diff(T) > 0)
@@ -46,3 +54,25 @@ def test_data_files_load_and_bad_files_are_named(tmp_path):
         load_csv(str(bad))
     with pytest.raises(ValueError, match="data file"):
         load_csv(str(tmp_path / "missing.csv"))
+
+
+@pytest.mark.parametrize("key, T, t, x, value", [
+    # T = t sqrt(2 g / W), Z = x / W (W = 0.146 m): 1 / sqrt(2 * 9.81 / 0.146) = 0.0862635 s
+    ("ko1996_front_pysph", 1.0, 0.0862635, 0.292, 2.0),
+    ("ko1996_mps_front", 1.0, 0.0862635, 0.292, 2.0),
+    # T = t sqrt(g / H), Z = (x - W) / H (H = 0.292 m): 1 / sqrt(9.81 / 0.292) = 0.1725269 s
+    ("ko1996_front_lobovsky", 1.0, 0.1725269, 0.438, 1.0),
+    # T = t sqrt(2 g / W), H = h / (2 W)
+    ("ko1996_height", 2.0, 0.1725269, 0.146, 0.5),
+    # case 2: T in s, Z = x / 0.114; the BCYNUAA file in metres
+    ("cruchaga2007_front", 0.25, 0.25, 0.228, 2.0),
+    ("cruchaga2007_front_bcynuaa", 0.25, 0.25, 0.228, 0.228),
+])
+def test_data_normalisation_by_hand(key, T, t, x, value):
+    """Each data file's time and value units against a hand-computed point (case 1: W = 0.146 m,
+    H = 0.292 m; case 2: 0.114 m). Catches a normalisation with the wrong length, a missing factor 2
+    under the root or a wrong offset: each would compare the simulation with the data at other times."""
+    d = DATASETS[key]
+    W, H = (0.146, 0.292) if d.scene == "koshizuka-oka" else (0.114, 0.114)
+    assert d.to_time(T, W, H) == pytest.approx(t, rel=1e-6)
+    assert d.normalise(x, W, H) == pytest.approx(value, rel=1e-12)

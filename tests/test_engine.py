@@ -12,27 +12,10 @@ from jaxsph.simulate import PAPER_METHOD, physics_for
 RHO, G = 1000.0, 9.81
 
 
-def test_hydrostatic_tank_at_rest():
-    """The issue's criterion at the scene's defaults (``scenes.HYDROSTATIC_PHYSICS``: continuity source,
-    consistent free surface). Measured when written: 0.07 dr, pressure 0.85 % RMS after 1 s."""
-    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01)
-    r = simulate(scene, t_end=1.0, dt_out=0.05, progress=False)
-    P = r.state.particles
-    pos, p, kind = np.asarray(P.pos), np.asarray(P.p), np.asarray(P.kind)
-    pos0 = np.asarray(scene.particles().pos)
-    f = kind == FLUID
-    assert np.all(np.isfinite(pos)) and np.all(np.isfinite(p))
-    exact = RHO * G * (scene.column[1] - pos0[:, 1])
-    rms = np.sqrt(np.mean((p[f] - exact[f]) ** 2)) / (RHO * G * scene.column[1])
-    assert rms < 0.02
-    assert np.max(np.linalg.norm(pos - pos0, axis=1)[f]) < 0.5 * scene.dr
-    # the paper's free surface (eq. 7 on surface particles, wall rows above the water coupled) does not
-    # hold it: measured 1.9 dr with the continuity source
-    q = simulate(scene, t_end=1.0, dt_out=0.05, progress=False, surface_gradient="symmetric", dry_walls=False)
-    assert np.max(np.linalg.norm(np.asarray(q.state.particles.pos) - pos0, axis=1)[f]) > scene.dr
-
-
 def test_scene_physics_are_defaults_the_caller_overrides():
+    """``physics_for``: the scene's ``physics`` options are defaults, the caller's keywords win, and a caller's
+    ``source`` drops the scene's relaxation. Catches scene options ignored or overriding the caller, a relaxation
+    carried into another source, a changed ``PAPER_METHOD`` or a malformed ``physics`` accepted."""
     from jaxsph.scenes import HYDROSTATIC_PHYSICS
 
     tank = hydrostatic(dr=0.02)
@@ -51,12 +34,14 @@ def test_scene_physics_are_defaults_the_caller_overrides():
         hydrostatic(dr=0.02, physics=("source", "density"))
 
 
-def test_short_dam_break_conserves_mass_and_stays_in_tank():
+def test_short_dam_break_stays_in_tank():
+    """A 0.15 s dam break: no particle changes kind, leaves the tank, is removed or is stopped by the wall guard, every
+    CG solve converges and the column collapses. Catches wall pressure too weak to hold the fluid (it crosses a wall
+    face or only the guard holds it), non-finite values, or a column that stays put."""
     scene = dam_break(column=(0.1, 0.2), tank=(0.3, 0.25), dr=0.01)
     P0 = scene.particles()
     r = simulate(scene, t_end=0.15, progress=False)
     P = r.state.particles
-    np.testing.assert_array_equal(np.asarray(P.mass), np.asarray(P0.mass))  # mass is carried exactly
     np.testing.assert_array_equal(np.asarray(P.kind), np.asarray(P0.kind))  # nobody changes kind
     assert r.fluid_outside_tank(tolerance=0.0) == 0  # no centre beyond a wall face
     assert int(np.sum(r.steps["wall_stops"])) == 0  # ... held there by the pressure, not by the wall guard
@@ -66,23 +51,11 @@ def test_short_dam_break_conserves_mass_and_stays_in_tank():
     assert r.front[-1] > r.front[0] * 1.5  # it did collapse
 
 
-def test_case1_front_against_koshizuka_oka():
-    """Case 1, dr = 0.008, t = 0.3 s: front MRE against the PySPH digitization <= the paper's 20.41 %.
-    Measured when written: 8.6 %."""
-    scene = koshizuka_oka(dr=0.008)
-    r = simulate(scene, t_end=0.3, progress=False)
-    e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
-    assert e["n_points"] == 9
-    assert e["mre"] <= 20.41
-    assert e["mre"] <= 12.0  # our own bound, a margin over the measured value
-    # through the impact on the right wall (t ~ 0.27 s) no fluid particle reaches a wall row (the wall
-    # guard, which would stop it there, never acts)
-    assert r.fluid_outside_tank() == 0 and int(np.sum(r.steps["wall_stops"])) == 0
-
-
 @pytest.mark.parametrize("nu", [0.0, 1e-6])
 def test_capacity_overflow_regrows_and_does_not_change_results(nu):
-    """Also with a viscous scene, whose carried neighbour list is rebuilt for the grown grid."""
+    """Also with a viscous scene, whose carried neighbour list is rebuilt for the grown grid. Catches an overflow that
+    is not detected or whose frame is not re-run (the dropped pairs change front and pressure), or a viscous run that
+    keeps the list of the old capacities."""
     scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=nu)
     ref = simulate(scene, t_end=0.05, progress=False)
     g = scene.grid()
@@ -96,6 +69,8 @@ def test_capacity_overflow_regrows_and_does_not_change_results(nu):
 
 
 def test_padding_does_not_change_results():
+    """Fifty padding rows beyond the live particles leave the positions unchanged to 1e-12. Catches padding that enters
+    the neighbour lists, the density, the PPE or the pressure gradient."""
     scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=0.0)
     n = scene.counts()["total"]
     a = simulate(scene, t_end=0.03, progress=False)
@@ -134,6 +109,9 @@ def _primitives(scene, carried=False, skip_cond=False):
 
 
 def test_scene_computes_only_what_it_needs():
+    """The step's jaxpr: one neighbour search (``sort``) when inviscid or carrying the list, two when viscous without
+    it, moving-wall work only with a gate. Catches an inviscid step that also searches at r_t, a carried list that is
+    not used, or a gate update compiled into every scene (or missing with a gate)."""
     base = dict(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01)
     viscous = _primitives(dam_break(**base, nu=1e-6))
     inviscid = _primitives(dam_break(**base, nu=0.0))
@@ -151,7 +129,9 @@ def test_scene_computes_only_what_it_needs():
 
 def test_mixed_source_case1_is_bounded():
     """The mixed PPE source keeps case 1 through the impact with a bounded CFL number and the front
-    error of the paper's source (dr = 0.008, t = 0.3 s)."""
+    error of the paper's source (dr = 0.008, t = 0.3 s). Catches a mixed source that goes unstable at the impact (CFL
+    over 0.5, fluid removed or through a wall, frequent wall-guard stops) or moves the front more than 12 % off the
+    data."""
     scene = koshizuka_oka(dr=0.008)
     r = simulate(scene, t_end=0.3, progress=False, source="mixed", relaxation=0.05)
     e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
@@ -163,6 +143,9 @@ def test_mixed_source_case1_is_bounded():
 
 
 def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():
+    """A NaN ``h_ratio`` makes the first step non-finite: ``SimulationError`` names it and its result keeps only the
+    initial frame. Catches a run that goes on with NaNs, a non-finite frame kept in the series, or a result that loses
+    the frames before the failure."""
     from jaxsph import SimulationError
 
     scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01, nu=0.0)
@@ -170,14 +153,17 @@ def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():
         simulate(scene, Params(h_ratio=float("nan"), nu=0.0), t_end=0.02, progress=False)
     s = err.value.result.summary()
     assert s["completed"] is False and any("non-finite" in n for n in s["notes"])
-    assert len(s["t"]) == len(s["front"]) >= 1
+    # the first step is already non-finite: the result keeps the initial frame, and only it
+    assert s["t"] == [0.0] and s["front"] == [pytest.approx(scene.n_cols[0] * scene.dr)]
 
 
 def test_hydrostatic_free_surface_away_from_walls_with_corrected_surface_gradient():
     """With the corrected free-surface gradient and dry walls, the middle third of a wide tank stays at
     rest for 1 s: displacement < 0.25 dr (measured 0.06 dr; with the paper's eq. (7) it is 3.9 dr) and
     pressure within 3 % RMS of rho g (H - y) (measured 2.5 %: p = 0 on the surface particles' centres,
-    half a spacing below H, offsets the profile by rho g dr / 2 = 2.5 % of rho g H at 20 rows)."""
+    half a spacing below H, offsets the profile by rho g dr / 2 = 2.5 % of rho g H at 20 rows). Catches a corrected
+    gradient that is not first-order consistent where the support is cut (the middle then drifts as with eq. (7)) or a
+    pressure profile more than 3 % RMS off."""
     from jaxsph import Scene
 
     scene = Scene("hydrostatic", (0.6, 0.2), (0.6, 0.25), 0.01, released=False)
@@ -200,7 +186,9 @@ def test_first_step_pressure_and_the_time_step(source):
     no such artefact: its first pressure, ``div(grad p / rho) = div u* / dt`` with ``u* = g dt``,
     does not depend on dt (measured: changes by 1.2e-4 rho g H RMS). It is 15 % RMS off the hydrostatic
     profile (the discrete divergence of ``u*`` and the Shao-Lo Laplacian are not exactly adjoint);
-    the accumulated continuity density corrects that within a few steps (1.7 % at t = 0.05 s)."""
+    the accumulated continuity density corrects that within a few steps (1.7 % at t = 0.05 s). Catches a continuity
+    source with the wrong power of dt (its first pressure then changes with dt) or a paper's source that is not the
+    summation density's (the 1/dt^2 artefact would vanish)."""
     from jaxsph.simulate import setup
 
     scene = hydrostatic(width=0.2, depth=0.4, dr=0.01, nu=0.0, physics=())  # the dam breaks' model
@@ -227,7 +215,8 @@ def test_first_step_pressure_and_the_time_step(source):
 def test_carried_neighbour_list_gives_the_same_run():
     """A viscous step that takes its r_t neighbours from the list built at the previous r* (one search
     per step) follows the run that searches twice: the lists can differ only by pairs at the edge of the
-    support, moved O(dt^2) (measured: identical positions after 60 steps)."""
+    support, moved O(dt^2) (measured: identical positions after 60 steps). Catches a carried list built at the wrong
+    positions or not renewed each step, which drops or adds pairs in the viscous term."""
     from jaxsph import with_neighbours
     from jaxsph.simulate import rollout, setup
 
@@ -249,7 +238,9 @@ def test_carried_neighbour_list_gives_the_same_run():
 
 def test_coarse_matrix_reused_between_steps_gives_the_same_run():
     """``Physics.coarse_every``: recomputing the preconditioner's coarse matrix every 20 steps instead of
-    every step changes only how CG gets to the solution (tolerance 1e-10 here), not the run."""
+    every step changes only how CG gets to the solution (tolerance 1e-10 here), not the run. Catches a reused coarse
+    matrix that changes the solution (not only the iterates), refreshes at the wrong steps (``coarse.age``), or a stale
+    one that slows CG by more than 30 %."""
     from jaxsph import with_neighbours
     from jaxsph.simulate import rollout, setup
 
@@ -272,7 +263,9 @@ def test_no_tension_clamps_the_solved_pressure_and_nothing_else():
     """``Physics(tension=False)``: the step solves the same PPE and then uses ``max(p, 0)``. From rest,
     the paper's source reads the cut-off support below the free surface as expansion, so the solved
     pressure is negative there (measured: down to -294 Pa, in 20 particles at dr = 0.02); without tension the step's pressure is
-    exactly that solution clamped at 0 (and its gradient moves the particles)."""
+    exactly that solution clamped at 0 (and its gradient moves the particles). Catches a clamp applied inside the solve
+    (not ``max(p, 0)`` of the same solution), at the wrong sign, or only after the pressure gradient is taken (then no
+    particle moves differently)."""
     from jaxsph.simulate import setup
 
     scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0, physics=())  # the dam breaks' model

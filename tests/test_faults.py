@@ -5,13 +5,15 @@ the domain is removed and reported; bad arguments are named errors before any co
 import numpy as np
 import pytest
 
-from jaxsph import Params, SimulationError, dam_break, make_grid, simulate
+from jaxsph import PAD, Params, SimulationError, dam_break, make_grid, simulate
 from jaxsph.stability import QUICK_CASES, run_case
 
 SMALL = dict(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01, nu=0.0)
 
 
 def test_nonfinite_names_quantity_step_time_and_count():
+    """Catches a non-finite error that does not name the quantity, the step, the time or a plausible particle count, or
+    a result that keeps a frame after the failure (or loses the initial one)."""
     scene = dam_break(**SMALL)
     with pytest.raises(SimulationError) as err:
         simulate(scene, Params(h_ratio=float("nan"), nu=0.0), t_end=0.02, progress=False)
@@ -23,10 +25,13 @@ def test_nonfinite_names_quantity_step_time_and_count():
     count = int(re.search(r"in (\d+) particle", msg).group(1))
     assert 0 < count <= scene.counts()["total"]
     r = err.value.result
-    assert r.completed is False and r.state is not None and len(r.t) >= 1
+    # the first step blew up: the result keeps the initial frame and state, and nothing after them
+    assert r.completed is False and len(r.t) == 1 and float(r.state.t) == 0.0
 
 
 def test_unconverged_cg_is_reported_and_strict_mode_stops():
+    """With ``maxiter=2`` every CG solve stops unconverged. Catches an iteration limit that is not honoured, an
+    unconverged solve counted as converged or left out of ``notes``, or a strict mode that does not stop."""
     scene = dam_break(**SMALL)
     r = simulate(scene, t_end=0.02, progress=False, maxiter=2)
     assert r.cg_stats()["unconverged_steps"] == r.n_steps > 0
@@ -37,6 +42,8 @@ def test_unconverged_cg_is_reported_and_strict_mode_stops():
 
 
 def test_fluid_leaving_the_domain_is_removed_and_reported():
+    """Catches fluid that leaves the grid without being removed and reported, a removed count that differs from the drop
+    in the fluid count, or, without the wall guard, fluid removed below the wall top taken for spray."""
     scene = dam_break(**SMALL)
     g = scene.grid()
     # a grid whose top is below the column's top rows: those particles leave it in the first step
@@ -44,7 +51,10 @@ def test_fluid_leaving_the_domain_is_removed_and_reported():
     r = simulate(scene, t_end=0.01, progress=False, grid=low)
     removed = int(np.sum(r.steps["removed"]))
     assert removed > 0 and any("left the domain" in n for n in r.notes)
-    assert r.summary()["fluid_removed"] == removed
+    # each removed particle is padding that keeps its own index in wall_of (the capacity's padding has n)
+    P = r.state.particles
+    gone = (np.asarray(P.kind) == PAD) & (np.asarray(P.wall_of) < P.capacity)
+    assert r.summary()["fluid_removed"] == removed == int(gone.sum())
     assert r.fluid_count[0] - r.fluid_count[-1] == removed
     # they left below the wall top: without the wall guard that counts (conservatively) as fluid
     # through a wall, not as spray
@@ -56,7 +66,9 @@ def test_fluid_leaving_the_domain_is_removed_and_reported():
 
 def test_spray_over_the_walls_is_told_apart_from_fluid_through_a_wall():
     """The tank is open: fluid thrown over the top of a wall is spray (counted, not a fault). Without
-    the wall guard, fluid beyond a wall face below its top, or removed below it, went through the wall."""
+    the wall guard, fluid beyond a wall face below its top, or removed below it, went through the wall. Catches spray
+    above the wall top counted as fluid through a wall (or the reverse), removed particles sorted by the wrong side of
+    the wall top, or the guarded count that ignores the guard."""
     import dataclasses
 
     import equinox as eqx
@@ -87,6 +99,8 @@ def test_spray_over_the_walls_is_told_apart_from_fluid_through_a_wall():
 
 
 def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_fluid_step():
+    """Catches one CFL range for every PPE source, a range check that ignores ``check_cfl=False``, or a ``time_step``
+    that applies the fluid's CFL to a gate (a slow gate would shrink dt) or no bound to a fast one."""
     from jaxsph import time_step
     from jaxsph.simulate import CFL_RANGE
 
@@ -108,13 +122,16 @@ def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_flui
 @pytest.mark.parametrize("kw, word", [({"cfl": 0.0}, "cfl"), ({"cfl": 1.0}, "cfl"), ({"t_end": -1.0}, "t_end"),
                                       ({"dt_out": 0.0}, "dt_out")])
 def test_bad_run_arguments_are_named_errors(kw, word):
+    """Catches a ``cfl`` of 0 or 1, a negative ``t_end`` or a zero ``dt_out`` that is accepted, or rejected with an
+    error that does not name the argument."""
     with pytest.raises(ValueError, match=word):
         simulate(dam_break(**SMALL), progress=False, **{"t_end": 0.02, **kw})
 
 
 def test_energy_and_mass_series():
     """The fluid's mass is carried exactly and its mechanical energy never grows (the projection only
-    removes energy); at t = 0 it is all potential."""
+    removes energy); at t = 0 it is all potential. Catches a step that adds energy (a pressure gradient or gravity of
+    the wrong sign, a wrong update order), fluid mass that changes, or a run that does not start from rest."""
     r = simulate(dam_break(**SMALL), t_end=0.1, progress=False)
     np.testing.assert_array_equal(r.fluid_mass, r.fluid_mass[0])
     assert r.kinetic[0] == 0.0 and r.kinetic[-1] > 0
@@ -125,6 +142,9 @@ def test_energy_and_mass_series():
 
 @pytest.mark.parametrize("name", ["cfl 1.0", "coarse (5 across)", "slow gate 0.1 m/s", "wide shallow (aspect 0.25)"])
 def test_quick_stability_cases(name):
+    """``cfl 1.0`` is rejected by the range check; the coarse, slow-gate and wide shallow cases run stable (no energy
+    gain, fluid loss, unconverged CG or wall stop) within 5 % density error. Catches a CFL above the range that runs, or
+    one of these runs that loses fluid, gains energy or compresses."""
     case = next(c for c in QUICK_CASES if c.name == name)
     rec = run_case(case)
     if name == "cfl 1.0":
@@ -137,7 +157,8 @@ def test_quick_stability_cases(name):
 def test_fluid_driven_at_a_wall_is_stopped_at_its_face_and_counted():
     """A fluid particle thrown at the right wall fast enough to cross its rows in one step is put back at
     the wall's inner face, without its velocity into the wall, and counted; without the guard
-    (``walls=None``) it ends up beyond the wall row."""
+    (``walls=None``) it ends up beyond the wall row. Catches a guard that misses a particle crossing the wall rows in
+    one step, keeps its velocity into the wall, does not count it, or also stops spray that falls beside the tank."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -173,7 +194,9 @@ def test_fluid_driven_at_a_wall_is_stopped_at_its_face_and_counted():
 
 def test_energy_gain_is_the_rise_above_the_initial_energy():
     """``stability.energy_gain``: the largest rise of kinetic + potential energy above its initial value,
-    over the initial potential energy; a run that only loses energy has none."""
+    over the initial potential energy; a run that only loses energy has none. Catches a gain taken at the last frame
+    instead of the peak, from kinetic energy alone or over another scale than the initial potential energy, or a number
+    for a run with one frame."""
     from types import SimpleNamespace
 
     from jaxsph.stability import energy_gain

@@ -4,6 +4,7 @@ separate runs."""
 
 from functools import partial
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,7 +34,8 @@ def model():
 
 def test_rollout_gradient_matches_finite_differences(model):
     """The soft front after 60 steps (0.06 s): d/d h_ratio, d/d nu, d/d kernel_weight within 2 % of
-    central differences (measured: 0.06 %, 2e-5 %, 3e-5 %)."""
+    central differences (measured: 0.06 %, 2e-5 %, 3e-5 %). Catches a parameter whose derivative is lost along the 60
+    steps (a ``stop_gradient`` or a non-differentiable path), or a wrong custom adjoint of the CG solve."""
     assert (len(model.t) - 1) * model.n_sub == 60
 
     def final_front(hr, nu, w):
@@ -51,8 +53,11 @@ def test_rollout_gradient_matches_finite_differences(model):
 
 
 def test_single_step_gradient_matches_finite_differences():
-    """One step: the pressure-weighted mean height sum p y / sum p depends on h through the kernel,
-    the masses and the PPE solve; AD (implicit CG adjoint) against central differences within 1e-4."""
+    """One step from a sheared state (``u_x = 2 y^2`` on the fluid, so that the viscous term and with it
+    d/d nu are not zero): the pressure-weighted mean height sum p y / sum p and the fluid's ``sum u_x^2``
+    depend on h through the kernel, the masses and the PPE solve, and on nu through eq. (8); AD
+    (implicit CG adjoint) against central differences within 1e-4, every derivative non-zero. Catches
+    a wrong custom adjoint of the CG solve or a parameter that is cut from the graph."""
     scene = dam_break(**SMALL, kernel="cubic+wendland")
     # the paper's pressure: from rest the default clamp (no tension) zeroes this first step's pressure
     # (the source's free-surface artefact makes the whole solution negative), leaving nothing to compare
@@ -62,6 +67,8 @@ def test_single_step_gradient_matches_finite_differences():
 
     def out(hr, nu, w):
         P = scene.particles(hr, None, None, w)
+        shear = jnp.where(P.kind == FLUID, 2.0 * P.pos[:, 1] ** 2, 0.0)
+        P = eqx.tree_at(lambda q: q.vel, P, P.vel.at[:, 0].set(shear))
         s, _ = step(State(P, jnp.zeros(())), Params(hr, nu, w))
         p, y = s.particles.p, s.particles.pos[:, 1]
         return jnp.sum(p * y) / jnp.sum(p) + 10.0 * jnp.sum(jnp.where(s.particles.kind == FLUID, s.particles.vel[:, 0] ** 2, 0.0))
@@ -70,10 +77,13 @@ def test_single_step_gradient_matches_finite_differences():
     grads = jax.jit(jax.grad(out, argnums=(0, 1, 2)))(*BASE)
     for i, eps in enumerate((1e-5, 1e-8, 1e-5)):
         fd = float(_fd(f, BASE, i, eps))
-        assert abs(float(grads[i]) - fd) <= 1e-4 * abs(fd) + 1e-12, (i, float(grads[i]), fd)
+        assert fd != 0.0 and abs(float(grads[i]) - fd) <= 1e-4 * abs(fd), (i, float(grads[i]), fd)
 
 
 def test_smooth_front_is_a_soft_maximum():
+    """The soft front lies within dr/4 below the hard ``max x + dr/2``, equals it where two particles share the lead and
+    ignores walls. Catches a temperature too large (the front pulled back), wall particles counted, or weights that do
+    not sum to one."""
     dr = 0.01
     pos = jnp.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.2, 0.01], [0.5, 0.0]])
     kind = jnp.array([FLUID, FLUID, FLUID, FLUID, 1])  # the last one is a wall: ignored
@@ -87,6 +97,8 @@ def test_smooth_front_is_a_soft_maximum():
 
 
 def test_vmap_over_spacings_equals_separate_runs():
+    """Catches members that interact in the batch, or a vmapped CG whose solution or iteration count differs from the
+    separate solve (a loop that changes converged members), and members that do not collapse."""
     fn = partial(dam_break, column=SMALL["column"], tank=SMALL["tank"], nu=0.0)
     drs = [0.01, 0.0125, 0.015]
     a = run_spacings(fn, drs, 0.05, batched=True)
@@ -96,3 +108,33 @@ def test_vmap_over_spacings_equals_separate_runs():
     np.testing.assert_allclose(a.height_left, b.height_left, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(a.cg_iterations, b.cg_iterations)
     assert np.all(a.front[:, -1] > 1.2 * a.front[:, 0])  # every member collapsed
+
+
+def test_batch_member_equals_a_plain_simulate_run():
+    """The finest member of a batched spacing sweep (``run_spacings``: one vmapped rollout with a common
+    capacity, grid and time step) follows ``simulate`` of the same scene with the same step and no wall
+    guard, frame by frame (measured: identical to 1e-12 m). Catches a batched step that mixes members
+    or a member that does not get its own spacing's parameters."""
+    from jaxsph import simulate
+
+    fn = partial(dam_break, column=SMALL["column"], tank=SMALL["tank"], nu=0.0)
+    a = run_spacings(fn, [0.01, 0.015], 0.05, batched=True)
+    r = simulate(fn(dr=0.01), t_end=0.05, progress=False, walls=None)
+    assert r.dt == pytest.approx(a.dt, rel=1e-12)
+    np.testing.assert_allclose(a.front[0], r.front, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.height_left[0], r.height_left, rtol=0, atol=1e-9)
+    assert a.front[0, -1] > 1.2 * a.front[0, 0]
+
+
+def test_calibrate_lowers_its_loss():
+    """Three Adam steps of ``calibrate`` on case 1 (coarse: dr = 0.016, 0.1 s, h_ratio only) lower the
+    front loss below its initial value and keep h_ratio inside its bounds. Catches a gradient with the
+    wrong sign or one that does not reach the parameter."""
+    from jaxsph.calibrate import BOUNDS, calibrate
+
+    out = calibrate(dr=0.016, t_end=0.1, kernel="cubic", steps=3, lr=0.05, fit=("h_ratio",), evaluate=False,
+                    progress=lambda *a: None)
+    losses = [h["loss"] for h in out["history"]]
+    assert min(losses[1:]) < losses[0]
+    lo, hi = BOUNDS["h_ratio"]
+    assert all(lo < h["h_ratio"] < hi for h in out["history"])

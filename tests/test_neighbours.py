@@ -29,6 +29,9 @@ def _case(kind, seed=0):
 
 @pytest.mark.parametrize("kind", ["random", "lattice"])
 def test_equals_brute_force(kind):
+    """Cell-list lists equal brute force on random points and a lattice, with padding rows inside the box. Catches a
+    search that misses pairs at the edge of the support or across cell borders, lists a pair twice or a particle as its
+    own neighbour, or gives padding neighbours."""
     pos, mask = _case(kind)
     radius = 0.12
     grid = make_grid((-0.05, -0.05), (1.05, 1.05), radius, 0.05, cell_capacity=40, max_neighbours=60)
@@ -41,6 +44,8 @@ def test_equals_brute_force(kind):
 
 
 def test_overflow_detected():
+    """Catches a cell or neighbour capacity exceeded without its flag (pairs silently dropped), one overflow reported as
+    the other, or ``Grid.grown`` that does not enlarge the capacities."""
     pos, mask = _case("random", 1)
     grid = make_grid((-0.05, -0.05), (1.05, 1.05), 0.12, 0.05, cell_capacity=3, max_neighbours=60)
     assert bool(build_neighbours(pos, mask, 0.12, grid).cell_overflow)
@@ -52,6 +57,8 @@ def test_overflow_detected():
 
 
 def test_outside_and_radius_flags():
+    """Catches a live particle outside the grid dropped without the ``outside`` flag, or a search radius wider than a
+    cell (the 3 x 3 cells then miss pairs) that is not flagged."""
     pos, mask = _case("lattice")
     grid = make_grid((0.2, 0.2), (1.05, 1.05), 0.12, 0.05, cell_capacity=40, max_neighbours=60)
     assert bool(build_neighbours(pos, mask, 0.12, grid).outside)
@@ -61,7 +68,8 @@ def test_outside_and_radius_flags():
 @pytest.mark.parametrize("n_cells", [50, 2**24])
 def test_packed_cell_sort_is_a_stable_argsort(n_cells):
     """The cell order (one sort of packed ``cell * 2^b + i`` keys; int64 keys where int32 would overflow)
-    equals a stable argsort, the sentinel cell ``n_cells`` included."""
+    equals a stable argsort, the sentinel cell ``n_cells`` included. Catches packed keys that overflow int32 (a wrong
+    order at 2^24 cells), an order within a cell that is not by index, or particles outside the grid not sorted last."""
     from jaxsph.neighbours import _order_by_cell
 
     rng = np.random.default_rng(3)

@@ -11,11 +11,14 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.
 
 
 def test_there_are_notebooks():
+    """Catches the notebooks moved or deleted (``test_notebook_executes`` would then pass with nothing to run)."""
     assert len(NOTEBOOKS) >= 3
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_executes(path, monkeypatch, tmp_path):
+    """Catches a notebook cell that raises (an API change the notebook does not follow) or that runs past the 600 s cell
+    timeout (``JAXSPH_NOTEBOOK_QUICK`` not honoured)."""
     monkeypatch.setenv("JAXSPH_NOTEBOOK_QUICK", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)

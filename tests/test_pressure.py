@@ -13,18 +13,22 @@ from jaxsph.particles import DUMMY, FLUID
 from jaxsph.pressure import make_aggregates
 
 
-def _system(gate=False, dry_walls=False, box=None):
-    scene = dam_break(column=(0.06, 0.08), tank=(0.14, 0.1), dr=0.01,
-                      gate_speed=0.5 if gate else None)
-    P = scene.particles()
-    k, h = Kernel("cubic"), scene.h_ratio * scene.dr
-    # a predicted state: fluid squeezed slightly towards the bottom (as gravity does), with noise
+def _predicted_positions(scene, P):
+    """A predicted state: fluid squeezed slightly towards the bottom (as gravity does), with noise."""
     rng = np.random.default_rng(0)
     fluid = np.asarray(P.kind) == FLUID
     pos = np.asarray(P.pos).copy()
     pos[fluid] += rng.normal(0, 0.03 * scene.dr, (fluid.sum(), 2))
     pos[fluid, 1] *= 0.995
-    pos = jnp.asarray(pos)
+    return pos
+
+
+def _system(gate=False, dry_walls=False, box=None):
+    scene = dam_break(column=(0.06, 0.08), tank=(0.14, 0.1), dr=0.01,
+                      gate_speed=0.5 if gate else None)
+    P = scene.particles()
+    k, h = Kernel("cubic"), scene.h_ratio * scene.dr
+    pos = jnp.asarray(_predicted_positions(scene, P))
     nb = build_neighbours(pos, P.mask, k.support * h, scene.grid())
     pairs = make_pairs(pos, nb, k, h)
     rho = density(pairs, P.mass)
@@ -41,6 +45,8 @@ def _system(gate=False, dry_walls=False, box=None):
 
 @pytest.mark.parametrize("gate, dry_walls", [(False, False), (True, False), (False, True)])
 def test_operator_symmetric_positive_definite(gate, dry_walls):
+    """Catches an asymmetric assembly (a pair weight or a dummy mirrored on one side only), a singular system,
+    free-surface or dummy rows left among the unknowns, or a ``diag`` that is not the diagonal."""
     scene, P, system, b, free = _system(gate, dry_walls)
     n = P.capacity
     A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T  # column j = A e_j
@@ -59,6 +65,8 @@ def test_operator_symmetric_positive_definite(gate, dry_walls):
 
 
 def test_cg_solves_and_solvers_agree():
+    """Catches a PCG that stops early or disagrees with ``jax.scipy`` CG, dummies without their wall particle's
+    pressure, a non-zero free surface, or an iteration limit hit but reported as converged."""
     scene, P, system, b, free = _system()
     p_pcg, info = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000, method="pcg")
     p_jax, info_j = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000, method="jax")
@@ -79,7 +87,8 @@ def test_cg_solves_and_solvers_agree():
 def test_coarse_correction_is_galerkin_and_spd(gate, dry_walls):
     """The two-level preconditioner: A_c equals Z^T A Z of the materialised operator, M^-1 is symmetric
     positive-definite on the unknowns, and CG with it converges to the Jacobi-CG solution in fewer
-    iterations."""
+    iterations. Catches a coarse matrix that is not Z^T A Z, an empty box that adds a correction, or a preconditioner
+    that is not SPD or does not cut the iterations."""
     scene, P, system, b, free = _system(gate, dry_walls, box=4)
     n = P.capacity
     A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T
@@ -110,7 +119,9 @@ def test_coarse_correction_is_galerkin_and_spd(gate, dry_walls):
 def test_stale_coarse_matrix_keeps_the_solution_and_spd():
     """A coarse matrix from another state (``Physics.coarse_every``: reused for several steps) with a box
     that was empty then: M^-1 stays symmetric positive-definite on the unknowns and PCG reaches the
-    solution of the fresh preconditioner; a fresh refresh under ``lax.cond`` equals the direct one."""
+    solution of the fresh preconditioner; a fresh refresh under ``lax.cond`` equals the direct one. Catches ``refresh``
+    ignored (the stale matrix kept when asked to refresh, or replaced when not), aggregates not taken from the current
+    positions, or a stale matrix that breaks SPD or changes the solution."""
     scene, P, system, b, free = _system(box=4)
     stale = np.asarray(system.coarse_inv).copy() * 1.7  # scaled, as if the boxes held other particles
     busiest = np.bincount(np.asarray(system.agg)[np.asarray(system.active)]).argmax()
@@ -142,7 +153,8 @@ def test_stale_coarse_matrix_keeps_the_solution_and_spd():
 
 
 def test_shao_lo_laplacian_of_quadratic():
-    """div(grad p / rho) of p = x^2 + 2 y^2 is 6 / rho0 at interior lattice particles."""
+    """div(grad p / rho) of p = x^2 + 2 y^2 is 6 / rho0 at interior lattice particles. Catches a sign or factor error of
+    3 % or more in the Laplacian weights, or a lattice mass that does not give rho0."""
     dr, k = 0.01, Kernel("cubic")
     h = 1.2 * dr
     g = (np.arange(30) + 0.5) * dr
@@ -165,7 +177,9 @@ def test_shao_lo_laplacian_of_quadratic():
 
 def test_corrected_gradient_exact_for_linear_pressure_at_a_surface():
     """On a half-filled lattice (a free surface), the corrected gradient of p = a + b.x is b at every
-    particle, the symmetric form (eq. 7) is not at the surface rows."""
+    particle, the symmetric form (eq. 7) is not at the surface rows. Catches a corrected gradient that is not exact for
+    a linear field where the support is cut (a missing or wrong correction matrix), or a ``pressure_gradient`` that
+    is no longer the plain eq. (7)."""
     from jaxsph.neighbours import make_grid
     from jaxsph.operators import corrected_gradient, pressure_gradient
     from jaxsph.scenes import lattice_mass
@@ -185,3 +199,73 @@ def test_corrected_gradient_exact_for_linear_pressure_at_a_surface():
     top = np.asarray(pos[:, 1]) > 0.15
     sym = np.asarray(pressure_gradient(pairs, p, rho, mass) * rho[:, None])
     assert np.max(np.abs(sym[top, 1] + 7.0)) > 1.0  # eq. (7) is far off where the support is cut
+
+
+@pytest.mark.parametrize("gate", [False, True])
+def test_operator_equals_galerkin_product_built_independently(gate):
+    """``PoissonSystem.matvec`` equals ``P^T L P`` assembled here from scratch: all pairs within the support
+    by brute force in numpy, the Shao-Lo weights ``a_ij = 8 m_i m_j (-F_ij) / (rho_i + rho_j)^2`` with
+    ``F_ij = r_ij W'(r_ij) / (r_ij^2 + eta^2)``, ``L = diag(sum_j a_ij) - a`` and the prolongation ``P``
+    (a dummy takes its wall particle's unknown, the free surface is 0). Catches a wrong factor in the
+    Laplacian, dummies not mirrored, or a free surface left in the unknowns (to round-off: 1e-10)."""
+    scene, P, system, b, free = _system(gate)
+    k, h = Kernel("cubic"), scene.h_ratio * scene.dr
+    live = np.asarray(P.mask)
+    pos = _predicted_positions(scene, P)
+    n = len(pos)
+    d = pos[:, None, :] - pos[None, :, :]
+    r = np.sqrt(np.sum(d**2, axis=-1))
+    near = (r < k.support * h) & live[:, None] & live[None, :]
+    w = np.where(near, np.asarray(k.w(jnp.asarray(r), h)), 0.0)
+    mass = np.asarray(P.mass)
+    rho = w @ mass  # the self term W(0) is on the diagonal of w
+    np.testing.assert_allclose(np.asarray(density(make_pairs(jnp.asarray(pos), build_neighbours(
+        jnp.asarray(pos), P.mask, k.support * h, scene.grid()), k, h), P.mass)), rho, rtol=1e-12)
+    off = near & (r > 0)
+    dw = np.where(off, np.asarray(k.dw(jnp.asarray(np.where(off, r, 1.0)), h)), 0.0)
+    F = np.where(off, r * dw / (r**2 + (0.1 * h) ** 2), 0.0)
+    a = 8.0 * mass[:, None] * mass[None, :] * (-F) / (rho[:, None] + rho[None, :]) ** 2
+    L = np.diag(a.sum(axis=1)) - a
+    active = np.asarray(system.active)
+    assert not active[np.asarray(free)].any()
+    unknowns = np.flatnonzero(active)
+    owner = np.asarray(P.wall_of)
+    Pm = np.zeros((n, len(unknowns)))
+    col = {u: c for c, u in enumerate(unknowns)}
+    for i in range(n):
+        if live[i] and owner[i] in col:
+            Pm[i, col[owner[i]]] = 1.0
+    A_ref = Pm.T @ L @ Pm
+    E = np.zeros((n, len(unknowns)))
+    E[unknowns, np.arange(len(unknowns))] = 1.0
+    A = np.asarray(jax.vmap(system.matvec, in_axes=1, out_axes=1)(jnp.asarray(E)))[unknowns]
+    np.testing.assert_allclose(A, A_ref, rtol=0, atol=1e-10 * np.abs(A_ref).max())
+
+
+def test_free_surface_is_where_the_support_is_two_percent_empty():
+    """Eq. (17) with the default threshold: a fluid particle whose summation density is below 0.98 rho0
+    is on the free surface (p = 0), one above it is an unknown. A lattice stretched by 1.5 % has
+    rho* = rho0 / 1.015^2 = 0.971 rho0 everywhere: all free surface; stretched by 0.5 %
+    (0.990 rho0) the interior is not. Catches a different threshold (0.9 flags nothing at 1.5 %)."""
+    from jaxsph.neighbours import make_grid
+    from jaxsph.scenes import lattice_mass
+    from jaxsph.simulate import physics_for
+
+    beta = physics_for(dam_break(column=(0.06, 0.08), tank=(0.14, 0.1), dr=0.01)).beta
+    dr, k = 0.01, Kernel("cubic")
+    h = 1.2 * dr
+    g = (np.arange(16) + 0.5) * dr
+    base = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    inner = np.all((base > 4 * dr) & (base < 12 * dr), axis=1)
+    mass = jnp.full(len(base), lattice_mass(k, 1.2, dr))
+    kind = jnp.full(len(base), FLUID)
+    for stretch, all_free in ((1.015, True), (1.005, False)):
+        pos = jnp.asarray(base * stretch)
+        nb = build_neighbours(pos, jnp.ones(len(pos), bool), k.support * h,
+                              make_grid((0, 0), (0.2, 0.2), k.support * h, dr))
+        rho = density(make_pairs(pos, nb, k, h), mass)
+        _, _, free = assemble_ppe(make_pairs(pos, nb, k, h), rho, mass, kind, jnp.arange(len(pos)), 1000.0, beta,
+                                  jnp.zeros_like(rho))
+        np.testing.assert_allclose(np.asarray(rho)[inner], 1000.0 / stretch**2, rtol=1e-3)
+        assert bool(np.all(np.asarray(free)[inner])) == all_free
+        assert bool(np.any(np.asarray(free)[inner])) == all_free

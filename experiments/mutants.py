@@ -1,0 +1,159 @@
+"""Mutation testing of the physics: each mutant is a named, deliberate error in the engine, applied to a
+scratch copy of the package; the fast physics tests run against it and must fail.
+
+    python experiments/mutants.py [--only NAME ...] [--list]
+
+Prints the table (mutant, the first test that failed, seconds) and writes it to
+``experiments/results/mutants.md``. A mutant that no test kills is a hole in the suite; the script then
+exits with status 1. The unmutated copy runs first and must pass every test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "experiments" / "results" / "mutants.md"
+
+#: the fast physics tests, cheapest first (pytest stops at the first failure)
+TESTS = [
+    "tests/test_kernels.py::test_normalised",
+    "tests/test_operators.py",
+    "tests/test_pressure.py::test_shao_lo_laplacian_of_quadratic",
+    "tests/test_pressure.py::test_free_surface_is_where_the_support_is_two_percent_empty",
+    "tests/test_pressure.py::test_operator_equals_galerkin_product_built_independently",
+    "tests/test_physics.py::test_lone_particle_falls_freely",
+    "tests/test_physics.py::test_time_step_rule_by_hand",
+    "tests/test_physics.py::test_case1_front_against_the_stored_reference",
+    "tests/test_physics.py::test_case1_front_against_koshizuka_oka",
+    "tests/test_physics.py::test_case1_early_front_below_the_ritter_speed",
+    "tests/test_physics.py::test_case2_front_against_its_data",
+    "tests/test_physics.py::test_still_water_every_frame",
+]
+
+#: (name, file under jaxsph/, exact source text, its replacement); each text occurs exactly once
+MUTANTS = [
+    ("viscous sign", "operators.py",
+     "return jnp.sum(jnp.where(pairs.valid, coef, 0.0)[..., None] * uij, axis=1)",
+     "return -jnp.sum(jnp.where(pairs.valid, coef, 0.0)[..., None] * uij, axis=1)"),
+    ("viscous x10", "operators.py",
+     "return jnp.sum(jnp.where(pairs.valid, coef, 0.0)[..., None] * uij, axis=1)",
+     "return 10.0 * jnp.sum(jnp.where(pairs.valid, coef, 0.0)[..., None] * uij, axis=1)"),
+    ("pressure gradient x0.8", "operators.py",
+     "return jnp.sum(coef[..., None] * pairs.grad, axis=1)",
+     "return 0.8 * jnp.sum(coef[..., None] * pairs.grad, axis=1)"),
+    ("gravity x0.9", "step.py",
+     "gvec = jnp.array([0.0, -physics.g], P.pos.dtype)",
+     "gvec = jnp.array([0.0, -0.9 * physics.g], P.pos.dtype)"),
+    ("kernel normalisation x1.05", "kernels.py",
+     '"cubic": (10.0 / (7.0 * math.pi),',
+     '"cubic": (1.05 * 10.0 / (7.0 * math.pi),'),
+    ("free-surface threshold 0.98 -> 0.9", "step.py",
+     "beta: float = eqx.field(static=True, default=0.98)",
+     "beta: float = eqx.field(static=True, default=0.9)"),
+    ("Laplacian factor x1.1", "operators.py",
+     "a = -8.0 * mass[:, None]",
+     "a = -8.8 * mass[:, None]"),
+    ("dummy pressure not mirrored", "pressure.py",
+     "return gather(jnp.where(self.active, u, 0.0), self.owner)",
+     "return jnp.where(self.active, u, 0.0)"),
+    ("time step x1.5 without the CFL check", "step.py",
+     "dt = cfl * h / velocity",
+     "dt = 1.5 * cfl * h / velocity"),
+    ("PPE source sign", "pressure.py",
+     "b = jnp.where(active, -mass * source, 0.0)",
+     "b = jnp.where(active, mass * source, 0.0)"),
+    ("surface gradient over rho* instead of rho0", "step.py",
+     "corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / physics.rho0",
+     "corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / rho_star[:, None]"),
+    ("continuity density update sign", "step.py",
+     "rho_c = P.rho * (1.0 - dt * div_star)",
+     "rho_c = P.rho * (1.0 + dt * div_star)"),
+]
+
+
+def scratch_copy(dest: Path, mutant=None) -> None:
+    """``jaxsph/`` and ``tests/`` copied to ``dest``, with ``mutant`` applied (ValueError if its text is
+    not found exactly once)."""
+    for part in ("jaxsph", "tests"):
+        shutil.copytree(ROOT / part, dest / part, ignore=shutil.ignore_patterns("__pycache__"))
+    if mutant is None:
+        return
+    name, rel, old, new = mutant
+    path = dest / "jaxsph" / rel
+    text = path.read_text()
+    if text.count(old) != 1:
+        raise ValueError(f"mutant {name!r}: {old!r} occurs {text.count(old)} times in jaxsph/{rel}, expected once")
+    path.write_text(text.replace(old, new))
+
+
+def run_tests(dest: Path) -> tuple[bool, str, float]:
+    """Run ``TESTS`` on the copy in ``dest`` (stopping at the first failure): ``(passed, first failed
+    test or '', seconds)``."""
+    env = {**os.environ, "PYTHONPATH": str(dest), "PYTHONDONTWRITEBYTECODE": "1"}
+    check = subprocess.run([sys.executable, "-c", "import jaxsph; print(jaxsph.__file__)"], cwd=dest, env=env,
+                           capture_output=True, text=True)
+    if not check.stdout.strip().startswith(str(dest)):
+        raise RuntimeError(f"the scratch copy is not the package imported: {check.stdout}{check.stderr}")
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *TESTS],
+                          cwd=dest, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", proc.stdout, flags=re.M)
+    return proc.returncode == 0, failed[0] if failed else ("" if proc.returncode == 0 else proc.stdout[-300:]), seconds
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="+", metavar="NAME", help="run only the mutants whose name contains NAME")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    args = ap.parse_args(argv)
+    mutants = MUTANTS if not args.only else [m for m in MUTANTS if any(o in m[0] for o in args.only)]
+    if args.list:
+        for m in MUTANTS:
+            print(f"{m[0]}: jaxsph/{m[1]}")
+        return 0
+    rows, t_start = [], time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "unmutated"
+        scratch_copy(base)
+        ok, failed, base_s = run_tests(base)
+        print(f"{'unmutated':45s} {'all tests pass' if ok else 'FAILED: ' + failed:70s} {base_s:6.1f} s", flush=True)
+        if not ok:
+            print("the unmutated engine must pass the fast physics tests first", file=sys.stderr)
+            return 2
+        for k, m in enumerate(mutants):
+            dest = Path(tmp) / f"m{k}"
+            scratch_copy(dest, m)
+            survived, failed, sec = run_tests(dest)
+            rows.append((m[0], f"jaxsph/{m[1]}", "SURVIVED" if survived else failed, sec))
+            print(f"{m[0]:45s} {rows[-1][2]:70s} {sec:6.1f} s", flush=True)
+            shutil.rmtree(dest)
+    total = time.perf_counter() - t_start
+    lines = ["# Mutants", "",
+             "Each row is a deliberate error in the engine (`experiments/mutants.py`, applied to a scratch copy);",
+             "the fast physics tests run against it, stopping at the first failure. Every mutant must be killed.",
+             f"The unmutated engine passes all {len(TESTS)} test items in {base_s:.0f} s; total {total:.0f} s on "
+             f"{os.cpu_count()} cores.", "",
+             "| mutant | file | killed by | s |", "|---|---|---|---|"]
+    lines += [f"| {n} | `{f}` | {'**SURVIVED**' if k == 'SURVIVED' else '`' + k + '`'} | {s:.0f} |" for n, f, k, s in rows]
+    if not args.only:
+        OUT.parent.mkdir(parents=True, exist_ok=True)
+        OUT.write_text("\n".join(lines) + "\n")
+        print(f"wrote {OUT.relative_to(ROOT)}")
+    survivors = [r[0] for r in rows if r[2] == "SURVIVED"]
+    if survivors:
+        print(f"{len(survivors)} mutant(s) survived: {', '.join(survivors)}", file=sys.stderr)
+    return 1 if survivors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""Physics of whole runs against analytic solutions, a stored reference and laboratory data.
+
+These are the fast physics tests that ``experiments/mutants.py`` runs against deliberately wrong
+versions of the engine: each docstring says what it would catch.
+"""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import FLUID, PAD, Params, State, cruchaga, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
+from jaxsph.diagnostics import DATASETS, compare
+from jaxsph.simulate import physics_for, setup
+
+RHO, G = 1000.0, 9.81
+REFERENCE = Path(__file__).parent / "data" / "case1_front_dr0.008.csv"
+
+
+def test_lone_particle_falls_freely():
+    """A fluid particle alone in the air (its support empty: free surface, p = 0) falls as
+    ``y = y0 - g t^2 / 2``, ``v = -g t``: the predictor-corrector of eqs. (11)-(16) is exact for a
+    constant acceleration. Catches a wrong gravity (a 10 % error is 1e-2 m after 0.1 s against a
+    1e-12 m bound) and a step that advances the clock by another interval than it integrates."""
+    scene = dam_break(column=(0.04, 0.04), tank=(0.3, 0.3), dr=0.01, nu=0.0)
+    P = scene.particles()
+    kind = np.asarray(P.kind)
+    lone = int(np.flatnonzero(kind == FLUID)[0])
+    kind = np.where(kind == FLUID, PAD, kind)
+    kind[lone] = FLUID
+    pos = np.asarray(P.pos).copy()
+    pos[lone] = (0.15, 0.25)
+    P = type(P)(jnp.asarray(pos), P.vel, P.rho, P.p, P.mass, jnp.asarray(kind), P.wall_of, P.moving)
+    _, n_sub, dt = setup(scene, 0.1, 0.1)
+    step = make_step(physics_for(scene), scene.grid(0.1), dt)
+    state, info = jax.jit(lambda s: jax.lax.scan(lambda c, _: step(c, Params(1.2, 0.0)), s, None, length=n_sub))(
+        State(P, jnp.zeros(())))
+    t = float(state.t)
+    assert t == pytest.approx(0.1, rel=1e-12)
+    np.testing.assert_allclose(np.asarray(state.particles.pos[lone]), [0.15, 0.25 - 0.5 * G * t**2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(state.particles.vel[lone]), [0.0, -G * t], rtol=0, atol=1e-12)
+    assert int(info.n_free_surface[-1]) == 1
+
+
+def test_time_step_rule_by_hand():
+    """Case 1 at dr = 0.008: ``dt_max = cfl h / (2 sqrt(g H)) = 0.2 * 0.0096 / (2 sqrt(9.81 * 0.292))
+    = 5.672e-4 s``, fitted to the 5 ms output interval: 9 steps of 5.556e-4 s. Catches a time step
+    that is larger than the CFL rule allows (1.5 x gives 6 steps)."""
+    n_frames, n_sub, dt = setup(koshizuka_oka(dr=0.008), 0.42, 0.005, 0.2)
+    assert (n_frames, n_sub) == (84, 9)
+    assert dt == pytest.approx(0.005 / 9, rel=1e-12)
+    assert 0.2 * 0.0096 / (2 * np.sqrt(9.81 * 0.292)) == pytest.approx(5.672e-4, rel=1e-3)
+
+
+def test_still_water_every_frame():
+    """A 0.2 x 0.4 m tank at rest (dr = 0.01) for 2 s, every 0.05 s frame checked: fluid within 0.25 dr
+    of its start and slower than 1e-3 sqrt(g H) in every frame, pressure within 1 % RMS of
+    ``rho g (H - y)`` from t = 0.1 s on (measured: at most 0.10 dr, 3e-4 sqrt(g H), 0.86 %). Catches a
+    wrong gravity, PPE source, Laplacian factor, pressure gradient or wall mirroring: each shifts the
+    hydrostatic balance by its error (10 % of rho g H against a 1 % bound) or sets the water moving."""
+    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01)
+    frames = [0.05 * k for k in range(41)]
+    r = simulate(scene, t_end=2.0, dt_out=0.05, progress=False, snapshot_times=frames)
+    assert len(r.snapshots) == len(frames) and r.completed
+    P0 = scene.particles()
+    pos0, fluid = np.asarray(P0.pos), np.asarray(P0.kind) == FLUID
+    H = scene.column[1]
+    exact = RHO * G * (H - pos0[fluid, 1])
+    for s in r.snapshots:
+        disp = np.linalg.norm(s["pos"][fluid] - pos0[fluid], axis=1).max() / scene.dr
+        speed = np.linalg.norm(s["vel"][fluid], axis=1).max() / np.sqrt(G * H)
+        assert disp < 0.25 and speed < 1e-3, (s["t"], disp, speed)
+        if s["t"] >= 0.1 - 1e-9:
+            rms = np.sqrt(np.mean((s["p"][fluid] - exact) ** 2)) / (RHO * G * H)
+            assert rms < 0.01, (s["t"], rms)
+    assert r.cg_stats()["unconverged_steps"] == 0
+
+
+@pytest.fixture(scope="module")
+def case1():
+    scene = koshizuka_oka(dr=0.008)
+    return scene, simulate(scene, t_end=0.3, progress=False)
+
+
+def test_case1_front_against_the_stored_reference(case1):
+    """Case 1 at dr = 0.008 to t = 0.3 s follows the front this engine computed when the reference was
+    stored (``tests/data/case1_front_dr0.008.csv``): within 1e-5 m (0.1 % of dr) up to t = 0.25 s and
+    2e-4 m after the impact on the right wall at t ~ 0.26 s. Changing the CG tolerance from 1e-5 to
+    1e-7 moves it by 5e-7 m before the impact and 5e-5 m after it, so these bounds pass round-off and
+    fail any change to the dynamics (a 20 % weaker pressure gradient moves the front by centimetres).
+    Regenerate the file (``python tests/data/make_reference.py``) only with a deliberate model change."""
+    scene, r = case1
+    t_ref, x_ref = np.loadtxt(REFERENCE, delimiter=",", comments="#", unpack=True)
+    np.testing.assert_allclose(r.t, t_ref, rtol=0, atol=1e-12)
+    before = t_ref <= 0.25 + 1e-9
+    np.testing.assert_allclose(r.front[before], x_ref[before], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(r.front[~before], x_ref[~before], rtol=0, atol=2e-4)
+
+
+def test_case1_front_against_koshizuka_oka(case1):
+    """Case 1, dr = 0.008, t = 0.3 s: front MRE against the PySPH digitization of the experiment within
+    the paper's 20.41 % and our own 12 % (measured 9.6 %); through the impact no fluid reaches a wall
+    row (the wall guard never acts). Catches a model that breaks the dam at the wrong speed."""
+    scene, r = case1
+    e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
+    assert e["n_points"] == 9
+    assert e["mre"] <= 12.0
+    assert r.fluid_outside_tank() == 0 and int(np.sum(r.steps["wall_stops"])) == 0
+
+
+def test_case1_early_front_below_the_ritter_speed(case1):
+    """Before the impact the front of case 1 is behind Ritter's shallow-water front ``W + 2 sqrt(g H) t``
+    (an upper bound: the column starts at rest, and the shallow-water limit is reached only far from the
+    dam) and its speed rises towards it: at ``T = t sqrt(g / H) = 1.0-1.4`` it is 0.6-0.85 of
+    ``2 sqrt(g H)`` (measured 0.65-0.74). Catches a front driven too fast or too slowly (gravity
+    or pressure gradient off by 20 %)."""
+    scene, r = case1
+    W, H = scene.column
+    c = np.sqrt(G * H)
+    lead = r.t <= 0.25
+    assert np.all(r.front[lead] <= W + 2 * c * r.t[lead] + 1e-9)
+    speed = np.gradient(r.front, r.t) / (2 * c)
+    T = r.t * np.sqrt(G / H)
+    window = (T >= 1.0) & (T <= 1.4)
+    assert window.sum() >= 5
+    assert np.all((speed[window] > 0.6) & (speed[window] < 0.85)), speed[window]
+
+
+def test_case2_front_against_its_data():
+    """Case 2 (gate lifted at 0.86 m/s), dr = 0.008 to 0.35 s: front MRE against the two 4-point
+    readings of Cruchaga et al. (2007) within 10 % and 6 % (measured 7.3 % and 3.8 %), no fluid
+    through a wall, every CG solve converged. Catches a gate, a release or a front speed that is off."""
+    scene = cruchaga(dr=0.008)
+    r = simulate(scene, progress=False)
+    errs = {e["file"]: e for e in r.errors()}
+    assert errs["cruchaga_2007_front_ethersph.csv"]["mre"] <= 10.0
+    assert errs["cruchaga_2007_front_bcynuaa_ethersph.csv"]["mre"] <= 6.0
+    assert r.fluid_outside_tank() == 0 and r.cg_stats()["unconverged_steps"] == 0
