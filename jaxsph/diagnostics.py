@@ -5,7 +5,8 @@
 - residual column height at the left wall (on the line ``x = dr/2`` through the first particle column)
   and water level at a gauge: the highest point where the interpolated fluid fraction is >= 1/2
   (``height_at``), so that isolated spray does not count;
-- errors, eqs. (20)-(21): ``MRE = mean |e - s| / |e| * 100`` (points with ``e = 0`` left out),
+- errors, eqs. (20)-(21), over the data points after t = 0: ``MRE = mean |e - s| / |e| * 100`` (points with
+  ``e = 0`` left out),
   ``RMSE = sqrt(mean (e - s)^2)`` and ``NRMSE = RMSE / (max e - min e) * 100``, computed in each data
   file's own normalisation at the data's times (the simulated series is interpolated linearly).
 
@@ -138,12 +139,13 @@ def errors(exp, sim) -> dict:
 def compare(dataset: Dataset, t, series, column) -> dict | None:
     """Errors of a simulated series (``t`` [s], ``series`` [m]) against one data file, in its units.
 
-    Only data points with ``t <= t[-1]`` are used; ``None`` if fewer than two remain.
+    Only measured points are used: those after t = 0 (a point at t = 0 is the initial condition, equal to the
+    simulation's by construction) and up to ``t[-1]``; ``None`` if fewer than two remain.
     """
     W, H = column
     T, V = dataset.load()
     td = dataset.to_time(T, W, H)
-    keep = td <= t[-1] + 1e-9
+    keep = (td > 1e-12) & (td <= t[-1] + 1e-9)
     if keep.sum() < 2:
         return None
     sim = dataset.normalise(np.interp(td[keep], t, series), W, H)

@@ -206,6 +206,18 @@ class Result:
         beyond, y = self._fluid_beyond_faces(h)
         return int(np.sum((beyond & (y <= self.scene.wall_top)) | (y < -h)))
 
+    def fluid_displacement_max(self) -> float | None:
+        """The largest distance [m] of a live fluid particle at the end of the run from its initial position
+        (removed particles do not count); ``None`` without a final state."""
+        if self.state is None:
+            return None
+        P = self.state.particles
+        start = self.scene.lattice()[0]
+        live = np.flatnonzero(np.asarray(P.kind)[:len(start)] == FLUID)
+        if len(live) == 0:
+            return 0.0
+        return float(np.max(np.linalg.norm(np.asarray(P.pos)[live] - start[live], axis=1)))
+
     def removed_exits(self) -> np.ndarray:
         """``(m, 2)`` where the fluid particles removed during the run left the neighbour grid: a removed
         particle becomes padding and keeps that position and its own index in ``wall_of`` (padding rows
@@ -271,6 +283,7 @@ class Result:
             "fluid_wall_stops": self.wall_stops,
             "fluid_over_walls": self.fluid_over_walls(), "fluid_through_walls": self.fluid_through_walls(),
             "fluid_removed_above_grid": self.removed_above_grid(),
+            "fluid_displacement_max": self.fluid_displacement_max(),
             "completed": self.completed, "notes": self.notes,
             "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
             "height_gauge": self.height_gauge.tolist(), "errors": self.errors(),

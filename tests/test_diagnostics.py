@@ -76,3 +76,21 @@ def test_data_normalisation_by_hand(key, T, t, x, value):
     W, H = (0.146, 0.292) if d.scene == "koshizuka-oka" else (0.114, 0.114)
     assert d.to_time(T, W, H) == pytest.approx(t, rel=1e-6)
     assert d.normalise(x, W, H) == pytest.approx(value, rel=1e-12)
+
+
+def test_errors_use_only_the_measured_points_after_t0():
+    """``compare`` leaves out a data point at t = 0 (the initial condition, equal to the simulation's by
+    construction) and points after the run's end. Catches an error diluted by the free t = 0 point: here the
+    series is exact at t = 0 and 10 % high after it, so the MRE must be exactly 10 %, not 8 % or 6.7 %."""
+    from jaxsph import compare
+
+    d = DATASETS["cruchaga2007_front_bcynuaa"]
+    T, V = d.load()
+    assert T[0] == 0.0
+    t = np.asarray(T, float)
+    series = np.where(t > 0, 1.1 * V, V)
+    e = compare(d, t, series, (0.114, 0.114))
+    assert e["n_points"] == len(T) - 1
+    assert e["mre"] == pytest.approx(10.0, rel=1e-9)
+    short = compare(d, t[:3], series[:3], (0.114, 0.114))
+    assert short["n_points"] == 2

@@ -76,6 +76,9 @@ def test_still_water_every_frame():
             rms = np.sqrt(np.mean((s["p"][fluid] - exact) ** 2)) / (RHO * G * H)
             assert rms < 0.01, (s["t"], rms)
     assert r.cg_stats()["unconverged_steps"] == 0
+    # summary.json's fluid_displacement_max is the last frame's largest distance from the start
+    last = np.linalg.norm(r.snapshots[-1]["pos"][fluid] - pos0[fluid], axis=1).max()
+    assert r.summary()["fluid_displacement_max"] == pytest.approx(last, rel=1e-12) and last > 0
 
 
 @pytest.fixture(scope="module")
@@ -100,12 +103,13 @@ def test_case1_front_against_the_stored_reference(case1):
 
 
 def test_case1_front_against_koshizuka_oka(case1):
-    """Case 1, dr = 0.008, t = 0.3 s: front MRE against the PySPH digitization of the experiment within
-    the paper's 20.41 % and our own 12 % (measured 9.6 %); through the impact no fluid reaches a wall
+    """Case 1, dr = 0.008, t = 0.3 s: front MRE against the PySPH digitization of the experiment, over its 8
+    measured points after t = 0, within the paper's 20.41 % and our own 12 % (measured 10.6 %); through the
+    impact no fluid reaches a wall
     row (the wall guard never acts). Catches a model that breaks the dam at the wrong speed."""
     scene, r = case1
     e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
-    assert e["n_points"] == 9
+    assert e["n_points"] == 8  # the point at t = 0 is the initial condition, not a measurement
     assert e["mre"] <= 12.0
     assert r.fluid_outside_tank() == 0 and int(np.sum(r.steps["wall_stops"])) == 0
 
@@ -129,12 +133,14 @@ def test_case1_early_front_below_the_ritter_speed(case1):
 
 
 def test_case2_front_against_its_data():
-    """Case 2 (gate lifted at 0.86 m/s), dr = 0.008 to 0.35 s: front MRE against the two 4-point
-    readings of Cruchaga et al. (2007) within 10 % and 6 % (measured 7.3 % and 3.8 %), no fluid
-    through a wall, every CG solve converged. Catches a gate, a release or a front speed that is off."""
+    """Case 2 (gate lifted at 0.86 m/s), dr = 0.008 to 0.35 s: front MRE against the two readings of
+    Cruchaga et al. (2007), 3 measured points each after t = 0, within 11 % and 6 % (measured 9.2 % and
+    4.4 %), no fluid through a wall, every CG solve converged. Catches a gate, a release or a front speed
+    that is off."""
     scene = cruchaga(dr=0.008)
     r = simulate(scene, progress=False)
     errs = {e["file"]: e for e in r.errors()}
-    assert errs["cruchaga_2007_front_ethersph.csv"]["mre"] <= 10.0
+    assert errs["cruchaga_2007_front_ethersph.csv"]["mre"] <= 11.0
+    assert errs["cruchaga_2007_front_ethersph.csv"]["n_points"] == 3
     assert errs["cruchaga_2007_front_bcynuaa_ethersph.csv"]["mre"] <= 6.0
     assert r.fluid_outside_tank() == 0 and r.cg_stats()["unconverged_steps"] == 0
