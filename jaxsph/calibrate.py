@@ -122,14 +122,13 @@ def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, ch
 
 def front_loss(model: FrontModel, dataset_key: str):
     """``params -> (loss, info)``: mean squared relative error of the front against a data file,
-    ``mean(((x_sim - x_exp) / x_exp)^2)`` over the measured data points inside the run (after t = 0, as
-    ``diagnostics.compare``; in the file's units), the smooth counterpart of the MRE (eq. 20)."""
+    ``mean(((x_sim - x_exp) / x_exp)^2)`` over the measured data points inside the run
+    (``Dataset.measured``; in the file's units), the smooth counterpart of the MRE (eq. 20)."""
     d = DATASETS[dataset_key]
     W, H = model.scene.column
-    T, V = d.load()
-    td = d.to_time(T, W, H)
-    keep = (td > 1e-12) & (td <= model.t[-1] + 1e-9) & (np.abs(V) > 1e-12)
-    td, V = jnp.asarray(td[keep]), jnp.asarray(V[keep])
+    td, V = d.measured(W, H, model.t[-1])
+    nz = np.abs(V) > 1e-12
+    td, V = jnp.asarray(td[nz]), jnp.asarray(V[nz])
     t = jnp.asarray(model.t)
 
     def loss(params):

@@ -74,6 +74,15 @@ class Dataset:
         """``(T, V)`` columns of the file, as printed."""
         return load_csv(self.filename)
 
+    def measured(self, W, H, t_end):
+        """``(t, V)``: the data's times [s] and values (in the file's units) of the measured points of a run
+        to ``t_end``: after t = 0 (a point at t = 0 is the initial condition, equal to the simulation's by
+        construction) and up to ``t_end``."""
+        T, V = self.load()
+        t = self.to_time(T, W, H)
+        keep = (t > 1e-12) & (t <= t_end + 1e-9)
+        return t[keep], V[keep]
+
 
 def load_csv(filename: str):
     """Read a ``#``-commented two-column CSV from the package data (or a path). Returns ``(x, y)``.
@@ -139,17 +148,14 @@ def errors(exp, sim) -> dict:
 def compare(dataset: Dataset, t, series, column) -> dict | None:
     """Errors of a simulated series (``t`` [s], ``series`` [m]) against one data file, in its units.
 
-    Only measured points are used: those after t = 0 (a point at t = 0 is the initial condition, equal to the
-    simulation's by construction) and up to ``t[-1]``; ``None`` if fewer than two remain.
+    Only the measured points inside the run are used (``Dataset.measured``); ``None`` if fewer than two.
     """
     W, H = column
-    T, V = dataset.load()
-    td = dataset.to_time(T, W, H)
-    keep = (td > 1e-12) & (td <= t[-1] + 1e-9)
-    if keep.sum() < 2:
+    td, V = dataset.measured(W, H, t[-1])
+    if len(td) < 2:
         return None
-    sim = dataset.normalise(np.interp(td[keep], t, series), W, H)
-    out = errors(V[keep], sim)
+    sim = dataset.normalise(np.interp(td, t, series), W, H)
+    out = errors(V, sim)
     out.update(file=dataset.filename, quantity=dataset.quantity, unit=dataset.unit,
                experimental=dataset.experimental)
     return out

@@ -6,6 +6,7 @@ versions of the engine: each docstring says what it would catch.
 
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +33,7 @@ def test_lone_particle_falls_freely():
     kind[lone] = FLUID
     pos = np.asarray(P.pos).copy()
     pos[lone] = (0.15, 0.25)
-    P = type(P)(jnp.asarray(pos), P.vel, P.rho, P.p, P.mass, jnp.asarray(kind), P.wall_of, P.moving)
+    P = eqx.tree_at(lambda q: (q.pos, q.kind), P, (jnp.asarray(pos), jnp.asarray(kind)))
     _, n_sub, dt = setup(scene, 0.1, 0.1)
     step = make_step(physics_for(scene), scene.grid(0.1), dt)
     state, info = jax.jit(lambda s: jax.lax.scan(lambda c, _: step(c, Params(1.2, 0.0)), s, None, length=n_sub))(
