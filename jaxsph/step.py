@@ -32,8 +32,10 @@ from .pressure import Aggregates, assemble_ppe, solve_ppe
 
 #: the PPE source terms (``Physics.source``)
 SOURCES = ("density", "mixed", "continuity")
+#: the pressure gradients on free-surface particles (``Physics.surface_gradient``)
+SURFACE_GRADIENTS = ("symmetric", "corrected")
 
-__all__ = ["SOURCES", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step", "time_step", "with_coarse",
+__all__ = ["SOURCES", "SURFACE_GRADIENTS", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step", "time_step", "with_coarse",
            "with_neighbours"]
 
 
@@ -140,6 +142,8 @@ class Physics(eqx.Module):
             raise ValueError(f"coarse_every: must be an integer >= 1 (steps), got {self.coarse_every!r}")
         if self.source not in SOURCES:
             raise ValueError(f"source: {self.source!r} is not one of {SOURCES}")
+        if self.surface_gradient not in SURFACE_GRADIENTS:
+            raise ValueError(f"surface_gradient: {self.surface_gradient!r} is not one of {SURFACE_GRADIENTS}")
         if self.relaxation is not None:
             if self.source == "density":
                 raise ValueError("relaxation: only the 'mixed' and 'continuity' PPE sources take a relaxation factor")

@@ -207,3 +207,12 @@ def test_energy_gain_is_the_rise_above_the_initial_energy():
     kicked = SimpleNamespace(kinetic=np.array([0.0, 0.9, 2.5, 2.0]), potential=pe)
     assert abs(energy_gain(kicked) - 0.05) < 1e-12  # 10.5 - 10 over 10
     assert energy_gain(SimpleNamespace(kinetic=np.zeros(1), potential=np.ones(1))) is None
+
+
+@pytest.mark.parametrize("kw, word", [({"surface_gradient": "corected"}, "surface_gradient"),
+                                      ({"source": "densty"}, "source")])
+def test_unknown_model_options_are_named_errors(kw, word):
+    """A misspelt model option is a ValueError naming it and the allowed values, before anything is compiled.
+    Catches an option that silently falls back to the default model (an unknown surface gradient ran eq. 7)."""
+    with pytest.raises(ValueError, match=word):
+        simulate(dam_break(**SMALL), progress=False, t_end=0.02, **kw)
