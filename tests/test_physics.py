@@ -14,7 +14,7 @@ import pytest
 
 from jaxsph import FLUID, PAD, Params, State, cruchaga, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
 from jaxsph.diagnostics import DATASETS, compare
-from jaxsph.simulate import physics_for, setup
+from jaxsph.simulate import physics_for, rollout, setup
 
 RHO, G = 1000.0, 9.81
 REFERENCE = Path(__file__).parent / "data" / "case1_front_dr0.008.csv"
@@ -36,8 +36,7 @@ def test_lone_particle_falls_freely():
     P = eqx.tree_at(lambda q: (q.pos, q.kind), P, (jnp.asarray(pos), jnp.asarray(kind)))
     _, n_sub, dt = setup(scene, 0.1, 0.1)
     step = make_step(physics_for(scene), scene.grid(0.1), dt)
-    state, info = jax.jit(lambda s: jax.lax.scan(lambda c, _: step(c, Params(1.2, 0.0)), s, None, length=n_sub))(
-        State(P, jnp.zeros(())))
+    state, info = jax.jit(lambda s: rollout(step, s, Params(1.2, 0.0), n_sub))(State(P, jnp.zeros(())))
     t = float(state.t)
     assert t == pytest.approx(0.1, rel=1e-12)
     np.testing.assert_allclose(np.asarray(state.particles.pos[lone]), [0.15, 0.25 - 0.5 * G * t**2], rtol=0, atol=1e-12)

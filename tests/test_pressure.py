@@ -263,9 +263,9 @@ def test_free_surface_is_where_the_support_is_two_percent_empty():
         pos = jnp.asarray(base * stretch)
         nb = build_neighbours(pos, jnp.ones(len(pos), bool), k.support * h,
                               make_grid((0, 0), (0.2, 0.2), k.support * h, dr))
-        rho = density(make_pairs(pos, nb, k, h), mass)
-        _, _, free = assemble_ppe(make_pairs(pos, nb, k, h), rho, mass, kind, jnp.arange(len(pos)), 1000.0, beta,
-                                  jnp.zeros_like(rho))
+        pairs = make_pairs(pos, nb, k, h)
+        rho = density(pairs, mass)
+        _, _, free = assemble_ppe(pairs, rho, mass, kind, jnp.arange(len(pos)), 1000.0, beta, jnp.zeros_like(rho))
         np.testing.assert_allclose(np.asarray(rho)[inner], 1000.0 / stretch**2, rtol=1e-3)
         assert bool(np.all(np.asarray(free)[inner])) == all_free
         assert bool(np.any(np.asarray(free)[inner])) == all_free
