@@ -16,7 +16,8 @@ from .particles import DUMMY as DUMMY, FLUID as FLUID, PAD as PAD, WALL as WALL,
 from .pressure import PoissonSystem as PoissonSystem, assemble_ppe as assemble_ppe, solve_ppe as solve_ppe
 from .scenes import SCENES as SCENES, Scene as Scene, cruchaga as cruchaga, dam_break as dam_break
 from .scenes import get_scene as get_scene, hydrostatic as hydrostatic, koshizuka_oka as koshizuka_oka
-from .simulate import Result as Result, SimulationError as SimulationError, rollout as rollout
+from .simulate import Interrupted as Interrupted, Result as Result, SimulationError as SimulationError
+from .simulate import rollout as rollout
 from .simulate import simulate as simulate
 from .step import Params as Params, Physics as Physics, State as State, StepInfo as StepInfo
 from .step import make_step as make_step, time_step as time_step, with_neighbours as with_neighbours

@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
+import re
 import sys
+import tempfile
 
 from .simulate import CFL_DEFAULT, CFL_RANGE
 
@@ -22,6 +25,20 @@ SURFACES = {
     "paper": {"surface_gradient": "symmetric", "dry_walls": False},
     "consistent": {"surface_gradient": "corrected", "dry_walls": True},
 }
+
+
+#: the ``run`` flag that sets each argument named in a ``ValueError`` of the Python API
+FLAGS = {"dr": "--dr", "kernel": "--kernel", "h_ratio": "--h-ratio", "t_end": "--t-end", "column": "--column",
+         "tank": "--tank", "gate_speed": "--gate-speed", "nu": "--nu", "cfl": "--cfl", "dt_out": "--dt-out",
+         "out": "--out"}
+#: exit status of a run stopped by Ctrl-C (128 + SIGINT, as a shell reports it)
+EXIT_INTERRUPTED = 130
+
+
+def _as_flags(message: str) -> str:
+    """A ``ValueError`` message of the Python API with its leading ``argument:`` written as the flag."""
+    m = re.match(r"(\w+):", message)
+    return FLAGS[m.group(1)] + message[m.end() - 1:] if m and m.group(1) in FLAGS else message
 
 
 def _named(table: dict, physics, keys) -> str:
@@ -47,6 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--kernel", default="cubic", help="kernel: cubic, beta, quintic, wendland")
     r.add_argument("--h-ratio", type=float, default=1.2, help="smoothing length over spacing, h/dr")
     r.add_argument("--t-end", type=float, default=None, help="end time [s] (default: the scene's)")
+    r.add_argument("--dt-out", type=float, default=None,
+                   help="output interval [s]: one frame of the series every dt-out (default: 0.005, or the end "
+                        "time if shorter)")
     r.add_argument("--column", type=float, nargs=2, metavar=("W", "H"), default=None,
                    help="water column width and height [m] (dam-break, hydrostatic)")
     r.add_argument("--tank", type=float, nargs=2, metavar=("L", "H"), default=None,
@@ -150,57 +170,58 @@ def _table(rows):
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
 
+def _check_numbers(args) -> None:
+    """``ValueError`` naming the flag of any NaN or infinite number given on the command line."""
+    for name, flag in FLAGS.items():
+        value = getattr(args, name, None)
+        for v in value if isinstance(value, (list, tuple)) else [value]:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError(f"{flag}: {v} is not a finite number")
+
+
+def _writable_dir(path: str) -> str:
+    """``path`` created and checked writable (a file written and removed), else ``ValueError`` naming --out."""
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise ValueError(f"out: cannot write to {path!r} ({exc.strerror or exc})") from None
+    return path
+
+
 def run(args) -> int:
+    _check_numbers(args)
     scene = _scene(args)  # validates every input before any compilation
+    out = _writable_dir(args.out or os.path.join("runs", scene.name))
     import jax
 
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
-    from .plotting import plot_series, plot_snapshots
-    from .simulate import SimulationError, physics_for, simulate
+    from .simulate import Interrupted, SimulationError, physics_for, simulate
 
-    out = args.out or os.path.join("runs", scene.name)
-    os.makedirs(out, exist_ok=True)
     failed = None
     options = {**(PPE_SOURCES[args.ppe_source] if args.ppe_source else {}),
                **(SURFACES[args.surface] if args.surface else {}),
                **({} if args.tension is None else {"tension": args.tension})}
     physics = physics_for(scene, **options)  # what the run uses: the scene's options, then these
+    if args.quiet:
+        _announce(scene, args)
     try:
-        result = simulate(scene, t_end=args.t_end, cfl=args.cfl, progress=not args.quiet, strict=args.strict,
-                          dtype=jax.numpy.float32 if args.float32 else None, **options,
+        result = simulate(scene, t_end=args.t_end, dt_out=args.dt_out, cfl=args.cfl, progress=not args.quiet,
+                          strict=args.strict, dtype=jax.numpy.float32 if args.float32 else None, **options,
                           **({"coarse": None} if args.preconditioner == "jacobi" else {}))
     except SimulationError as exc:
         result, failed = exc.result, str(exc)
+    except Interrupted as exc:
+        result, failed = exc.result, None
     summary = result.summary()
     summary["precision"] = "float32" if args.float32 else "float64"
     summary["ppe_source"] = _named(PPE_SOURCES, physics, ("source", "relaxation"))
     summary["surface"] = _named(SURFACES, physics, ("surface_gradient", "dry_walls"))
     summary["tension"] = physics.tension
     summary["preconditioner"] = args.preconditioner
-    with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1)
-    with open(os.path.join(out, "series.csv"), "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["t_s", "front_m", "height_left_m", "height_gauge_m"])
-        w.writerows(zip(result.t, result.front, result.height_left, result.height_gauge))
-    with open(os.path.join(out, "steps.csv"), "w", newline="") as f:
-        keys = list(result.steps)
-        w = csv.writer(f)
-        w.writerow(["step"] + keys)
-        for k, row in enumerate(zip(*(result.steps[q] for q in keys))):
-            w.writerow([k + 1] + [int(v) if v.dtype.kind in "bi" else float(v) for v in row])
-    if result.state is not None:  # the last good state (on a failed run: the one before the failure)
-        import numpy as np
-
-        P = result.state.particles
-        np.savez_compressed(os.path.join(out, "state.npz"), t=np.asarray(result.state.t), pos=np.asarray(P.pos),
-                            vel=np.asarray(P.vel), p=np.asarray(P.p), rho=np.asarray(P.rho),
-                            kind=np.asarray(P.kind), mass=np.asarray(P.mass))
-    plot_series(result, "front", os.path.join(out, "front.png"))
-    plot_series(result, "height_left", os.path.join(out, "height.png"))
-    plot_snapshots(result, os.path.join(out, "snapshots.png"))
-
+    written = _write_outputs(out, result, summary)
     c, cg = summary["particles"], summary["cg"]
     rows = [
         ("scene", f"{scene.name}  dr={scene.dr:g} m  kernel={scene.kernel}  h/dr={scene.h_ratio:g}"),
@@ -224,17 +245,76 @@ def run(args) -> int:
                                f"{summary['fluid_through_walls']} through a wall or the floor, "
                                f"{summary['fluid_wall_stops']} wall-guard stops"))
     for e in summary["errors"]:
+        if "error" in e:
+            rows.append((f"{e['quantity']} vs {e['file']}", f"not compared: {e['error']}"))
+            continue
         tag = "" if e["experimental"] else " [numerical MPS]"
         rows.append((f"{e['quantity']} vs {e['file']}{tag}",
                      f"MRE {e['mre']:.2f} %  NRMSE {e['nrmse']:.2f} %  ({e['n_points']} pts)"))
     for note in result.notes:
         rows.append(("note", note))
     print(_table(rows))
-    print(f"  wrote {out}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png")
+    print(f"  wrote {written}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png")
+    if written != out:
+        print(f"error: could not write to {out!r}; the results are in {written!r}", file=sys.stderr)
+    if not result.completed and not failed:
+        print(f"interrupted: wrote the {len(result.t) - 1} frames computed (to t = {result.t[-1]:.4f} s) to {written}",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     if failed:
         print(f"error: {failed} (results up to that point were written)", file=sys.stderr)
         return 1
-    return 0
+    return 0 if written == out else 1
+
+
+def _announce(scene, args) -> None:
+    """The run's estimate (``estimate.estimate``), printed before anything is compiled (with ``--quiet``,
+    where ``simulate`` prints nothing)."""
+    from .estimate import estimate
+    from .simulate import setup
+
+    t_end = scene.t_end if args.t_end is None else args.t_end
+    n_frames, n_sub, dt = setup(scene, t_end, min(0.005, t_end) if args.dt_out is None else args.dt_out, args.cfl)
+    print(f"[jaxsph] {scene.name}: {estimate(scene, n_frames * n_sub, dt).describe()}", file=sys.stderr, flush=True)
+
+
+def _write_outputs(out: str, result, summary: dict) -> str:
+    """Write summary.json, series.csv, steps.csv, state.npz and the figures to ``out``; if that fails (a full
+    disk), to a new temporary directory instead. Returns the directory written."""
+    try:
+        _write_files(out, result, summary)
+        return out
+    except OSError:
+        fallback = tempfile.mkdtemp(prefix="jaxsph-run-")
+        _write_files(fallback, result, summary)
+        return fallback
+
+
+def _write_files(out: str, result, summary: dict) -> None:
+    from .plotting import plot_series, plot_snapshots
+
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    with open(os.path.join(out, "series.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "front_m", "height_left_m", "height_gauge_m"])
+        w.writerows(zip(result.t, result.front, result.height_left, result.height_gauge))
+    with open(os.path.join(out, "steps.csv"), "w", newline="") as f:
+        keys = list(result.steps)
+        w = csv.writer(f)
+        w.writerow(["step"] + keys)
+        for k, row in enumerate(zip(*(result.steps[q] for q in keys))):
+            w.writerow([k + 1] + [int(v) if v.dtype.kind in "bi" else float(v) for v in row])
+    if result.state is not None:  # the last good state (on a failed run: the one before the failure)
+        import numpy as np
+
+        P = result.state.particles
+        np.savez_compressed(os.path.join(out, "state.npz"), t=np.asarray(result.state.t), pos=np.asarray(P.pos),
+                            vel=np.asarray(P.vel), p=np.asarray(P.p), rho=np.asarray(P.rho),
+                            kind=np.asarray(P.kind), mass=np.asarray(P.mass))
+    plot_series(result, "front", os.path.join(out, "front.png"))
+    plot_series(result, "height_left", os.path.join(out, "height.png"))
+    plot_snapshots(result, os.path.join(out, "snapshots.png"))
 
 
 def main(argv=None) -> int:
@@ -247,7 +327,7 @@ def main(argv=None) -> int:
 
             return importlib.import_module(f".{args.command}", "jaxsph").run_from_args(args)
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_as_flags(str(exc)) if args.command == 'run' else exc}", file=sys.stderr)
         return 2
     return 0
 

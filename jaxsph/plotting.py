@@ -32,10 +32,13 @@ def plot_series(result, quantity: str, path) -> None:
         ax.set_ylabel(f"{quantity} [m]")
         ax.legend()
     for ax, d in zip(axes[0], sets):
-        T, V = d.load()
         scale = d.to_time(1.0, W, H)  # t per unit of the file's time
         ax.plot(result.t / scale, d.normalise(series, W, H), "-", label=f"jaxsph dr={s.dr:g}")
-        ax.plot(T, V, "o" if d.experimental else "x", label=("data: " if d.experimental else "MPS: ") + d.key)
+        try:
+            T, V = d.load()
+            ax.plot(T, V, "o" if d.experimental else "x", label=("data: " if d.experimental else "MPS: ") + d.key)
+        except ValueError:  # an unreadable data file: the run's table and summary say why
+            pass
         ax.set_xlabel("T (file units)")
         ax.set_ylabel(d.unit)
         ax.legend(fontsize=7)

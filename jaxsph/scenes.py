@@ -34,11 +34,9 @@ PAPER_COUNTS = {
 H_RATIO_RANGE = (1.0, 2.0)
 
 
-def _check_positive(name, value, upper=None):
+def _check_positive(name, value):
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise ValueError(f"{name}: must be a positive number, got {value!r}")
-    if upper is not None and value > upper:
-        raise ValueError(f"{name}: {value} is too large; allowed range (0, {upper}]")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,24 +72,30 @@ class Scene:
     physics: tuple = ()
 
     def __post_init__(self):
-        _check_positive("dr", self.dr, upper=min(self.column) / 4)
+        for what, pair, dims in (("column", self.column, ("width", "height")),
+                                 ("tank", self.tank, ("length", "height"))):
+            if len(pair) != 2:
+                raise ValueError(f"{what}: expected two numbers ({' '.join(dims)}), got {pair!r}")
+            for dim, v in zip(dims, pair):
+                if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                    raise ValueError(f"{what}: the {dim} must be a positive number of metres, got {v!r}")
+        for dim, k in (("width", 0), ("height", 1)):
+            if self.column[k] > self.tank[k] + 1e-12:
+                raise ValueError(f"column: the {dim} {self.column[k]} m exceeds the tank's "
+                                 f"{'length' if k == 0 else 'height'} {self.tank[k]} m")
+        _check_positive("dr", self.dr)
+        if self.dr > min(self.column) / 4:
+            raise ValueError(f"dr: {self.dr} m is too large for the {self.column[0]} x {self.column[1]} m column; "
+                             f"allowed range (0, {min(self.column) / 4:g}] (four particles across its smaller side)")
         Kernel(self.kernel)  # ValueError naming the allowed kernels (or blends 'a+b')
         lo, hi = H_RATIO_RANGE
         if not (lo <= self.h_ratio <= hi):
             raise ValueError(f"h_ratio: {self.h_ratio} outside the supported range [{lo}, {hi}]")
-        for what, pair in (("column", self.column), ("tank", self.tank)):
-            if len(pair) != 2:
-                raise ValueError(f"{what}: expected two numbers (width height), got {pair!r}")
-            for v in pair:
-                _check_positive(what, v)
-        if self.column[0] > self.tank[0] + 1e-12 or self.column[1] > self.tank[1] + 1e-12:
-            raise ValueError(f"column: {self.column[0]} x {self.column[1]} m does not fit the tank "
-                             f"{self.tank[0]} x {self.tank[1]} m")
         if self.gate_speed is not None and not (math.isfinite(self.gate_speed) and self.gate_speed > 0):
             raise ValueError(f"gate_speed: must be > 0 m/s (or no gate), got {self.gate_speed!r}")
         if self.gate_speed is not None and self.column[0] > self.tank[0] - 4 * self.dr:
             raise ValueError("gate_speed: a gate needs the column narrower than the tank by 4 dr")
-        if self.nu < 0 or not math.isfinite(self.nu):
+        if not (isinstance(self.nu, (int, float)) and math.isfinite(self.nu) and self.nu >= 0):
             raise ValueError(f"nu: must be >= 0 m^2/s, got {self.nu!r}")
         _check_positive("t_end", self.t_end)
         if not all(isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) for kv in self.physics):

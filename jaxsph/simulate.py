@@ -9,9 +9,12 @@ capacity having been hit.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import signal
 import sys
+import threading
 import time
 
 import jax
@@ -19,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .diagnostics import compare, datasets_for, front, height_at
+from .estimate import check_memory, estimate
 from .kernels import Kernel
 from .neighbours import Grid
 from .particles import FLUID, PAD
@@ -26,7 +30,7 @@ from .pressure import make_aggregates
 from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step, with_coarse, with_neighbours
 
-__all__ = ["rollout", "simulate", "Result", "SimulationError", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES",
+__all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES",
            "PAPER_METHOD", "CFL_DEFAULT"]
 
 #: the ``Physics`` options of the paper's method, where a scene or the defaults differ from it: the
@@ -57,6 +61,39 @@ class SimulationError(RuntimeError):
         super().__init__(message)
         self.result = result
 
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) during ``simulate``: the run stopped at the end of the frame in progress; ``result``
+    holds every frame done before it. A second Ctrl-C raises a plain ``KeyboardInterrupt`` at once."""
+
+    def __init__(self, message, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+@contextlib.contextmanager
+def _deferred_interrupt():
+    """While active, SIGINT appends its time to the yielded list instead of raising inside the compiled loop
+    (the caller stops between frames); a second SIGINT raises ``KeyboardInterrupt``. Off the main thread,
+    where no handler can be set, Ctrl-C behaves as usual."""
+    hits: list[float] = []
+
+    def handler(signum, frame):
+        if hits:
+            raise KeyboardInterrupt
+        hits.append(time.perf_counter())
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, handler) if main else None
+    try:
+        yield hits
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
+
+
+#: at most this many seconds between two progress lines of a run
+PROGRESS_EVERY_S = 5.0
 
 #: side of the coarse-correction boxes of the PPE preconditioner, in particle spacings (measured on
 #: case 1 at dr = 0.003, 0.1 s: 8 / 12 / 16 spacings give 23.1 / 22.4 / 23.5 s, CG 37 / 49 / 60)
@@ -179,11 +216,15 @@ class Result:
         return int(np.sum(self.steps["wall_stops"])) if "wall_stops" in self.steps else 0
 
     def errors(self) -> list[dict]:
-        """Errors against every data file that applies to the scene (see ``diagnostics.compare``)."""
+        """Errors against every data file that applies to the scene (see ``diagnostics.compare``). A file
+        that cannot be read gives ``{"file", "quantity", "error"}`` (the reason) instead of its errors."""
         out = []
         for d in datasets_for(self.scene.name):
             series = self.front if d.quantity == "front" else self.height_left
-            e = compare(d, self.t, series, self.scene.column)
+            try:
+                e = compare(d, self.t, series, self.scene.column)
+            except ValueError as exc:
+                e = {"file": d.filename, "quantity": d.quantity, "error": str(exc)}
             if e is not None:
                 out.append(e)
         return out
@@ -298,7 +339,7 @@ def _progress(msg):
 
 
 def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None = None,
-             dt_out: float = 0.005, cfl: float = CFL_DEFAULT, capacity: int | None = None,
+             dt_out: float | None = None, cfl: float = CFL_DEFAULT, capacity: int | None = None,
              grid: Grid | None = None, snapshot_times=None, progress: bool = True,
              max_regrow: int = 8, dtype=None, strict: bool = False, carry_neighbours: bool = True,
              check_cfl: bool = True, **physics_kw) -> Result:
@@ -306,7 +347,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
 
     Args:
         params: traced parameters (default: the scene's ``h_ratio`` and ``nu``).
-        dt_out: output interval [s] (the time step is fitted to divide it).
+        dt_out: output interval [s] (the time step is fitted to divide it); default 5 ms, or ``t_end`` if
+            shorter.
         cfl: Courant number of the time-step rule (``step.time_step``).
         capacity: particle-array capacity (default: the live count).
         grid: neighbour grid (default: ``scene.grid(t_end)``); its capacities grow on overflow.
@@ -319,8 +361,13 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
             term (``State.neighbours``: one search per step instead of two; the same results).
         physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta``, ``relaxation``, ``surface_gradient``
             ... of ``Physics``.
+    Before building anything it estimates the particle count, steps, memory and run time
+    (``estimate.estimate``; printed with ``progress``) and refuses, with a ``ValueError`` naming ``dr``, a run
+    that needs more memory than the machine has available.
+
     Raises:
         SimulationError: on non-finite values (``.result`` keeps the series up to the last good frame).
+        Interrupted: on Ctrl-C (``.result`` keeps the frames done).
         Fluid particles thrown out of the grid are removed and reported in ``notes`` and the summary.
     """
     t_end = scene.t_end if t_end is None else t_end
@@ -334,13 +381,18 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
         raise ValueError(f"cfl: {cfl!r} outside the allowed range [{lo}, {hi}] for the PPE source {source!r} "
                          f"(the stability suite: below {lo} the source gains energy; the default is {CFL_DEFAULT})")
-    if not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
+    dt_out = min(0.005, t_end) if dt_out is None else dt_out
+    if isinstance(dt_out, bool) or not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
         raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")
     params = params or Params(scene.h_ratio, scene.nu)
     if dtype is not None:  # every traced value in the run's precision (no silent promotion to float64)
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl)
+    cost = estimate(scene, n_frames * n_sub, dt)
     grid = grid or scene.grid(t_end)
+    check_memory(cost, scene, grid, t_end)
+    if progress:
+        _progress(f"[jaxsph] {scene.name}: {cost.describe()}")
     state = State(scene.particles(params.h_ratio, capacity, dtype, params.kernel_weight),
                   jnp.zeros((), dtype or float))
     if carry_neighbours:
@@ -355,6 +407,9 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
 
     def compiled(grid):
         nonlocal compile_s
+        if progress:
+            _progress(f"[jaxsph] compiling the step (cell capacity {grid.cell_capacity}, {grid.max_neighbours} "
+                      "neighbours per particle)")
         t0 = time.perf_counter()
         fn = _frame_fn(make_step(physics, grid, dt), n_sub, scene)
         fn = fn.lower(state, params).compile()
@@ -366,72 +421,78 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         return {"t": float(st.t), "pos": np.asarray(P.pos), "vel": np.asarray(P.vel), "p": np.asarray(P.p),
                 "kind": np.asarray(P.kind)}
 
-    frame = compiled(grid)
-    series, infos = [np.asarray(diagnostics(state.particles, scene)).tolist()], []
-    snapshots = [snap(state)] if 0 in snap_frames else []
-    runtime, regrows, done, error = 0.0, 0, 0, None
-    stops = [0, math.inf, -math.inf]  # wall-guard stops: count, first and last time
-    report_every = max(1, n_frames // 10)
-    while done < n_frames:
-        t0 = time.perf_counter()
-        new_state, info, diag = frame(state, params)
-        info = jax.tree_util.tree_map(np.asarray, info)
-        diag = np.asarray(diag)
-        runtime += time.perf_counter() - t0
-        # a step that produced non-finite values before any capacity was exceeded is a blow-up, not a
-        # capacity problem (NaN positions would land in arbitrary cells and overflow them)
-        first_bad = int(np.argmax(info.nonfinite)) if info.nonfinite.any() else len(info.nonfinite)
-        first_ovf = int(np.argmax(info.overflow)) if info.overflow.any() else len(info.overflow)
-        if info.overflow.any() and first_ovf < first_bad:
-            if regrows >= max_regrow:
-                error = (f"neighbour/cell capacity still overflowing after {regrows} re-allocations (cell_capacity="
-                         f"{grid.cell_capacity}, max_neighbours={grid.max_neighbours}) near t = {float(state.t):.4f} s, "
-                         f"max CFL {float(np.max(info.cfl)):.2f} in that frame: particles piling up, the run "
-                         "has blown up")
+    with _deferred_interrupt() as hits:
+        frame = compiled(grid)
+        series, infos = [np.asarray(diagnostics(state.particles, scene)).tolist()], []
+        snapshots = [snap(state)] if 0 in snap_frames else []
+        runtime, regrows, done, error = 0.0, 0, 0, None
+        stops = [0, math.inf, -math.inf]  # wall-guard stops: count, first and last time
+        report_every = max(1, n_frames // 10)
+        reported = time.perf_counter()
+        while done < n_frames and not hits:
+            t0 = time.perf_counter()
+            new_state, info, diag = frame(state, params)
+            info = jax.tree_util.tree_map(np.asarray, info)
+            diag = np.asarray(diag)
+            runtime += time.perf_counter() - t0
+            # a step that produced non-finite values before any capacity was exceeded is a blow-up, not a
+            # capacity problem (NaN positions would land in arbitrary cells and overflow them)
+            first_bad = int(np.argmax(info.nonfinite)) if info.nonfinite.any() else len(info.nonfinite)
+            first_ovf = int(np.argmax(info.overflow)) if info.overflow.any() else len(info.overflow)
+            if info.overflow.any() and first_ovf < first_bad:
+                if regrows >= max_regrow:
+                    error = (f"neighbour/cell capacity still overflowing after {regrows} re-allocations (cell_capacity="
+                             f"{grid.cell_capacity}, max_neighbours={grid.max_neighbours}) near t = {float(state.t):.4f} s, "
+                             f"max CFL {float(np.max(info.cfl)):.2f} in that frame: particles piling up, the run "
+                             "has blown up")
+                    break
+                # grow only the capacity that was exceeded: each one widens every (n, k) array after it
+                grid = grid.grown(bool(info.cell_overflow.any()), bool(info.neighbour_overflow.any()))
+                if carry_neighbours:
+                    state = with_neighbours(state, physics, grid, params)
+                regrows += 1
+                notes.append(f"capacity exceeded near t = {float(state.t):.4f} s: re-allocated to "
+                             f"cell_capacity={grid.cell_capacity}, max_neighbours={grid.max_neighbours}; frame re-run")
+                frame = compiled(grid)
+                continue
+            if info.radius_too_large.any():
+                error = "the kernel support exceeds the grid cell (h_ratio above the grid's h_ratio_max)"
                 break
-            # grow only the capacity that was exceeded: each one widens every (n, k) array after it
-            grid = grid.grown(bool(info.cell_overflow.any()), bool(info.neighbour_overflow.any()))
-            if carry_neighbours:
-                state = with_neighbours(state, physics, grid, params)
-            regrows += 1
-            notes.append(f"capacity exceeded near t = {float(state.t):.4f} s: re-allocated to "
-                         f"cell_capacity={grid.cell_capacity}, max_neighbours={grid.max_neighbours}; frame re-run")
-            frame = compiled(grid)
-            continue
-        if info.radius_too_large.any():
-            error = "the kernel support exceeds the grid cell (h_ratio above the grid's h_ratio_max)"
-            break
-        if first_bad < len(info.nonfinite):
-            k = first_bad
-            what = [q for bit, q in ((1, "position"), (2, "velocity"), (4, "pressure"))
-                    if int(info.nonfinite_what[k]) & bit]
-            error = (f"non-finite {', '.join(what)} in {int(info.n_nonfinite[k])} particle(s) at step "
-                     f"{done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s")
-            break
-        if strict and not info.cg_converged.all():
-            k = int(np.argmin(info.cg_converged))
-            error = (f"CG did not converge at step {done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s: "
-                     f"{int(info.cg_iterations[k])} iterations (maxiter {physics.maxiter}), relative residual "
-                     f"{float(info.cg_residual[k]):.2e} > tol {physics.tol:g} (strict mode)")
-            break
-        if info.wall_stops.any():
-            ts = float(state.t) + (np.nonzero(info.wall_stops)[0] + 1) * dt
-            stops = [stops[0] + int(info.wall_stops.sum()), min(stops[1], ts[0]), max(stops[2], ts[-1])]
-        if info.removed.any():
-            k = int(np.argmax(info.removed > 0))
-            notes.append(f"{int(info.removed.sum())} fluid particle(s) left the domain (thrown out of the "
-                         f"neighbour grid) near t = {float(state.t) + (k + 1) * dt:.4f} s and were removed")
-        state = new_state
-        done += 1
-        series.append(diag.tolist())
-        infos.append(info)
-        if done in snap_frames:
-            snapshots.append(snap(state))
-        if progress and (done % report_every == 0 or done == n_frames):
-            it = info.cg_iterations
-            _progress(f"[jaxsph] t = {float(state.t):.3f}/{n_frames * n_sub * dt:.3f} s  step {done * n_sub}/"
-                      f"{n_frames * n_sub}  CG {int(np.median(it))} it (max {int(it.max())})  "
-                      f"{runtime:.1f} s")
+            if first_bad < len(info.nonfinite):
+                k = first_bad
+                what = [q for bit, q in ((1, "position"), (2, "velocity"), (4, "pressure"))
+                        if int(info.nonfinite_what[k]) & bit]
+                error = (f"non-finite {', '.join(what)} in {int(info.n_nonfinite[k])} particle(s) at step "
+                         f"{done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s")
+                break
+            if strict and not info.cg_converged.all():
+                k = int(np.argmin(info.cg_converged))
+                error = (f"CG did not converge at step {done * n_sub + k + 1}, t = {float(state.t) + (k + 1) * dt:.5f} s: "
+                         f"{int(info.cg_iterations[k])} iterations (maxiter {physics.maxiter}), relative residual "
+                         f"{float(info.cg_residual[k]):.2e} > tol {physics.tol:g} (strict mode)")
+                break
+            if info.wall_stops.any():
+                ts = float(state.t) + (np.nonzero(info.wall_stops)[0] + 1) * dt
+                stops = [stops[0] + int(info.wall_stops.sum()), min(stops[1], ts[0]), max(stops[2], ts[-1])]
+            if info.removed.any():
+                k = int(np.argmax(info.removed > 0))
+                notes.append(f"{int(info.removed.sum())} fluid particle(s) left the domain (thrown out of the "
+                             f"neighbour grid) near t = {float(state.t) + (k + 1) * dt:.4f} s and were removed")
+            state = new_state
+            done += 1
+            series.append(diag.tolist())
+            infos.append(info)
+            if done in snap_frames:
+                snapshots.append(snap(state))
+            if progress and (done % report_every == 0 or done == n_frames
+                             or time.perf_counter() - reported >= PROGRESS_EVERY_S):
+                reported = time.perf_counter()
+                it = info.cg_iterations
+                _progress(f"[jaxsph] t = {float(state.t):.3f}/{n_frames * n_sub * dt:.3f} s  step {done * n_sub}/"
+                          f"{n_frames * n_sub}  CG {int(np.median(it))} it (max {int(it.max())})  "
+                          f"{runtime:.1f} s")
+    if hits:
+        notes.append(f"interrupted (Ctrl-C) at t = {float(state.t):.4f} s, after {done} of {n_frames} frames")
     if stops[0]:
         notes.append(f"{stops[0]} time(s) a fluid particle reached a wall row (t = {stops[1]:.4f} to "
                      f"{stops[2]:.4f} s) and was stopped at the wall face (the wall guard, step.Physics.walls)")
@@ -447,9 +508,11 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     result = Result(scene, {"h_ratio": float(params.h_ratio), "nu": float(params.nu),
                             "kernel_weight": float(params.kernel_weight)}, dt, n_sub, t,
                     arr[:, 0], arr[:, 1], arr[:, 2], steps, snapshots, compile_s, runtime, grid, notes,
-                    state, completed=error is None, kinetic=arr[:, 3], potential=arr[:, 4],
+                    state, completed=error is None and not hits, kinetic=arr[:, 3], potential=arr[:, 4],
                     fluid_count=arr[:, 5].astype(int), fluid_mass=arr[:, 6], guarded=physics.walls is not None)
     if error:
         result.notes.append("stopped: " + error)
         raise SimulationError(error, result)
+    if hits:
+        raise Interrupted(f"interrupted (Ctrl-C) at t = {float(state.t):.4f} s", result)
     return result
