@@ -159,9 +159,9 @@ def _scene(args):
         if args.column:
             kw.update(width=args.column[0], depth=args.column[1])
         if args.tank:
-            raise ValueError("tank: the hydrostatic tank is sized by --column W H")
+            raise ValueError("--tank: the hydrostatic tank is sized by --column W H")
     elif args.column or args.tank:
-        raise ValueError(f"column/tank: the preset {args.scene!r} has the laboratory geometry; use dam-break")
+        raise ValueError(f"--column, --tank: the preset {args.scene!r} has the laboratory geometry; use dam-break")
     return get_scene(args.scene, **kw)
 
 

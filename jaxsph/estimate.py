@@ -2,7 +2,7 @@
 
 The particle count is counted from the scene's geometry (no lattice is built), the steps from the
 time-step rule, and the memory and the run time from per-particle costs measured on the benchmark
-machine (2 x86_64 cores, float64), chosen as an upper envelope of the measured peaks
+machine (2 x86_64 cores, float64), an upper envelope of the measured peaks
 (``docs/performance.md``):
 
     memory  = MEMORY_BASE + MEMORY_PER_PARTICLE * n      [bytes, peak resident set of ``jaxsph run``]
@@ -19,7 +19,7 @@ __all__ = ["RunEstimate", "estimate", "particle_count", "available_memory", "gri
            "SECONDS_PER_PARTICLE_STEP"]
 
 #: peak resident memory of ``jaxsph run`` without particles (the Python, JAX and XLA runtime, compilation) [bytes]
-MEMORY_BASE = 850e6
+MEMORY_BASE = 900e6
 #: peak resident memory per particle (particle arrays, neighbour lists and the compiled step's buffers) [bytes]
 MEMORY_PER_PARTICLE = 18e3
 #: measured cost of one step per particle (case 1 and the scaling study of the benchmark: 2.8-3.6 us) [s]

@@ -216,3 +216,17 @@ def test_unknown_model_options_are_named_errors(kw, word):
     Catches an option that silently falls back to the default model (an unknown surface gradient ran eq. 7)."""
     with pytest.raises(ValueError, match=word):
         simulate(dam_break(**SMALL), progress=False, t_end=0.02, **kw)
+
+
+def test_a_capacity_that_keeps_overflowing_is_a_named_error():
+    """A neighbour capacity that overflows again after the allowed re-allocations stops the run with a
+    ``SimulationError`` naming the capacities and the time, keeping the frames before it. Catches an endless regrowth
+    loop, a silent truncation of the neighbour lists, or lost frames."""
+    scene = dam_break(**SMALL)
+    g = scene.grid()
+    tight = make_grid(g.origin, (g.origin[0] + g.cell * g.shape[0], g.origin[1] + g.cell * g.shape[1]), g.cell,
+                      scene.dr, cell_capacity=g.cell_capacity, max_neighbours=4)
+    with pytest.raises(SimulationError, match=r"capacity still overflowing after 0 re-allocations.*max_neighbours=4") \
+            as err:
+        simulate(scene, t_end=0.01, progress=False, grid=tight, max_regrow=0)
+    assert len(err.value.result.t) == 1 and err.value.result.completed is False
