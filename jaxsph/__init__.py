@@ -7,6 +7,7 @@ step, scenes, simulate, diagnostics, plotting, cli).
 from . import _xla  # noqa: F401  (XLA:CPU flags; must run before jax creates its backend)
 from .diagnostics import DATASETS as DATASETS, compare as compare, errors as errors
 from .diagnostics import front as front, height_at as height_at, load_csv as load_csv
+from .frames import write_frames as write_frames, write_movie as write_movie
 from .kernels import KERNELS as KERNELS, Kernel as Kernel, get_kernel as get_kernel
 from .neighbours import Grid as Grid, Neighbours as Neighbours, build_neighbours as build_neighbours
 from .neighbours import make_grid as make_grid

@@ -30,7 +30,7 @@ SURFACES = {
 #: the ``run`` flag that sets each argument named in a ``ValueError`` of the Python API
 FLAGS = {"dr": "--dr", "kernel": "--kernel", "h_ratio": "--h-ratio", "t_end": "--t-end", "column": "--column",
          "tank": "--tank", "gate_speed": "--gate-speed", "nu": "--nu", "cfl": "--cfl", "dt_out": "--dt-out",
-         "out": "--out"}
+         "out": "--out", "frames": "--frames"}
 #: exit status of a run stopped by Ctrl-C (128 + SIGINT, as a shell reports it)
 EXIT_INTERRUPTED = 130
 
@@ -59,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
                     "each data file) and write summary.json, series.csv, steps.csv and PNG figures to --out.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    r.add_argument("scene", help=f"scene name: {', '.join(SCENE_NAMES)}")
+    r.add_argument("scene", help=f"scene name: {', '.join(SCENE_NAMES)}; or a TOML file of run settings (keys: the "
+                                 "flags below without their dashes; flags given on the command line override it)")
     r.add_argument("--dr", type=float, default=0.008, help="particle spacing [m]")
     r.add_argument("--kernel", default="cubic", help="kernel: cubic, beta, quintic, wendland")
     r.add_argument("--h-ratio", type=float, default=1.2, help="smoothing length over spacing, h/dr")
@@ -102,6 +103,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="stop at the first CG solve that does not converge (default: report and go on)")
     r.add_argument("--out", default=None, help="output directory (default: runs/SCENE)")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.add_argument("--frames", type=int, default=None, metavar="EVERY",
+                   help="write the particles every EVERY output intervals to OUT/frames (VTK .vtu files and a .pvd "
+                        "time series for ParaView: position, velocity, pressure, density, kind, free-surface flag)")
+    r.add_argument("--movie", action="store_true",
+                   help="write OUT/run.mp4 (run.gif without ffmpeg) of the particles coloured by pressure, from the "
+                        "frames (every output interval unless --frames says otherwise)")
+    r.add_argument("--dump-config", action="store_true",
+                   help="print the run's settings as a TOML file (for `jaxsph run FILE.toml`) and exit")
+    p.run_parser = r
     from .reproduce import add_arguments
 
     q = sub.add_parser(
@@ -143,6 +153,12 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     benchmark.add_arguments(bm)
+    cp = sub.add_parser("compare", help="fronts of several runs in one figure and one table",
+                        description="Read summary.json of each run directory and write compare.png (the fronts "
+                                    "against time) and compare.md (one row per run) to --out.",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    cp.add_argument("runs", nargs="+", metavar="DIR", help="run directories (each with a summary.json)")
+    cp.add_argument("--out", default=os.path.join("runs", "compare"), help="output directory")
     return p
 
 
@@ -190,9 +206,37 @@ def _writable_dir(path: str) -> str:
     return path
 
 
+def _settings(args, scene, physics) -> dict:
+    """What ``jaxsph run`` will compute, as the values of its flags (for ``--dump-config``)."""
+    values = {"scene": scene.name, "dr": scene.dr, "kernel": scene.kernel, "h_ratio": scene.h_ratio,
+              "t_end": scene.t_end if args.t_end is None else args.t_end, "dt_out": args.dt_out}
+    if scene.name in ("dam-break", "hydrostatic"):
+        values["column"] = list(scene.column)
+    if scene.name == "dam-break":
+        values["tank"] = list(scene.tank)
+    values.update(gate_speed=scene.gate_speed, nu=scene.nu, cfl=args.cfl,
+                  ppe_source=_named(PPE_SOURCES, physics, ("source", "relaxation")),
+                  surface=_named(SURFACES, physics, ("surface_gradient", "dry_walls")), tension=physics.tension,
+                  preconditioner=args.preconditioner, float32=args.float32, strict=args.strict)
+    return values
+
+
+def _options(args) -> dict:
+    """The ``Physics`` options the model flags set."""
+    return {**(PPE_SOURCES[args.ppe_source] if args.ppe_source else {}),
+            **(SURFACES[args.surface] if args.surface else {}),
+            **({} if args.tension is None else {"tension": args.tension})}
+
+
 def run(args) -> int:
     _check_numbers(args)
     scene = _scene(args)  # validates every input before any compilation
+    if args.dump_config:
+        from .config import dump
+        from .simulate import physics_for
+
+        print(dump(_settings(args, scene, physics_for(scene, **_options(args)))), end="")
+        return 0
     out = _writable_dir(args.out or os.path.join("runs", scene.name))
     import jax
 
@@ -201,15 +245,15 @@ def run(args) -> int:
     from .simulate import Interrupted, SimulationError, physics_for, simulate
 
     failed = None
-    options = {**(PPE_SOURCES[args.ppe_source] if args.ppe_source else {}),
-               **(SURFACES[args.surface] if args.surface else {}),
-               **({} if args.tension is None else {"tension": args.tension})}
+    options = _options(args)
     physics = physics_for(scene, **options)  # what the run uses: the scene's options, then these
+    frames = _frame_times(scene, args)
     if args.quiet:
         _announce(scene, args)
     try:
         result = simulate(scene, t_end=args.t_end, dt_out=args.dt_out, cfl=args.cfl, progress=not args.quiet,
-                          strict=args.strict, dtype=jax.numpy.float32 if args.float32 else None, **options,
+                          strict=args.strict, dtype=jax.numpy.float32 if args.float32 else None,
+                          snapshot_times=frames, **options,
                           **({"coarse": None} if args.preconditioner == "jacobi" else {}))
     except SimulationError as exc:
         result, failed = exc.result, str(exc)
@@ -222,6 +266,7 @@ def run(args) -> int:
     summary["tension"] = physics.tension
     summary["preconditioner"] = args.preconditioner
     written = _write_outputs(out, result, summary)
+    extra = _write_frames(written, result, args)
     c, cg = summary["particles"], summary["cg"]
     rows = [
         ("scene", f"{scene.name}  dr={scene.dr:g} m  kernel={scene.kernel}  h/dr={scene.h_ratio:g}"),
@@ -254,7 +299,8 @@ def run(args) -> int:
     for note in result.notes:
         rows.append(("note", note))
     print(_table(rows))
-    print(f"  wrote {written}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png")
+    print(f"  wrote {written}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png"
+          + "".join(f", {e}" for e in extra))
     if written != out:
         print(f"error: could not write to {out!r}; the results are in {written!r}", file=sys.stderr)
     if not result.completed and not failed:
@@ -265,6 +311,32 @@ def run(args) -> int:
         print(f"error: {failed} (results up to that point were written)", file=sys.stderr)
         return 1
     return 0 if written == out else 1
+
+
+def _frame_times(scene, args):
+    """The snapshot times of a run that keeps frames (``--frames``, ``--movie``), else ``None`` (four)."""
+    if args.frames is None and not args.movie:
+        return None
+    from .frames import frame_times
+
+    t_end = scene.t_end if args.t_end is None else args.t_end
+    every = 1 if args.frames is None else args.frames
+    return frame_times(t_end, min(0.005, t_end) if args.dt_out is None else args.dt_out, every)
+
+
+def _write_frames(out: str, result, args) -> list[str]:
+    """The ParaView frames and the movie a run asked for; returns what was written (relative to ``out``)."""
+    written = []
+    if args.frames is not None:
+        from .frames import write_frames
+
+        pvd = write_frames(result, os.path.join(out, "frames"))
+        written.append(f"{os.path.relpath(pvd, out)} ({len(result.snapshots)} frames)")
+    if args.movie:
+        from .frames import write_movie
+
+        written.append(os.path.basename(write_movie(result, os.path.join(out, "run.mp4"))))
+    return written
 
 
 def _announce(scene, args) -> None:
@@ -318,10 +390,21 @@ def _write_files(out: str, result, summary: dict) -> None:
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
     try:
         if args.command == "run":
+            if args.scene.endswith(".toml"):
+                from .config import apply_file
+
+                args = apply_file(args, argv, parser.run_parser)
             return run(args)
+        if args.command == "compare":
+            from .comparison import compare_runs
+
+            print(compare_runs(args.runs, args.out))
+            return 0
         if args.command in ("reproduce", "calibrate", "stability", "benchmark"):
             import importlib
 

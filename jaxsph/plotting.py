@@ -49,10 +49,14 @@ def plot_series(result, quantity: str, path) -> None:
 
 
 def plot_snapshots(result, path) -> None:
-    """Particles at the stored snapshot times (like the paper's Fig. 5), fluid coloured by pressure."""
+    """Particles at the stored snapshot times (like the paper's Fig. 5), fluid coloured by pressure; of more
+    than four snapshots (a run that keeps frames), the four nearest to 0, 1/3, 2/3 and 1 of the run."""
     snaps = result.snapshots
     if not snaps:
         return
+    if len(snaps) > 4:
+        t = np.array([sn["t"] for sn in snaps])
+        snaps = [snaps[k] for k in sorted({int(np.argmin(np.abs(t - t[-1] * q / 3))) for q in range(4)})]
     n = len(snaps)
     cols = min(n, 2)
     rows = math.ceil(n / cols)

@@ -419,7 +419,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     def snap(st):
         P = st.particles
         return {"t": float(st.t), "pos": np.asarray(P.pos), "vel": np.asarray(P.vel), "p": np.asarray(P.p),
-                "kind": np.asarray(P.kind)}
+                "rho": np.asarray(P.rho), "kind": np.asarray(P.kind)}
 
     with _deferred_interrupt() as hits:
         frame = compiled(grid)

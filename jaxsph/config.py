@@ -1,0 +1,100 @@
+"""Run settings in a TOML file: ``jaxsph run case.toml`` and ``jaxsph run SCENE --dump-config``.
+
+The file's keys are the ``jaxsph run`` flags without their leading dashes (``dr``, ``h-ratio`` or
+``h_ratio``, ``column = [0.146, 0.292]``, ``tension = false`` ...) plus ``scene``; flags typed on the
+command line override the file. Unknown keys and values of the wrong type are ``ValueError`` naming the key.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+
+__all__ = ["settings", "apply_file", "dump"]
+
+#: settings that describe how a run reports, not what it computes: not written by ``dump``
+NOT_DUMPED = ("out", "quiet", "dump_config", "frames", "movie")
+
+
+def settings(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
+    """The ``run`` parser's settings by destination name (the positional ``scene`` included)."""
+    return {a.dest: a for a in parser._actions if a.dest != "help"}
+
+
+def _check(path: str, key: str, value, action: argparse.Action):
+    """``value`` of ``key`` converted to what ``action`` stores, or a ``ValueError`` naming the key."""
+    def bad(what):
+        return ValueError(f"{path}: key {key!r}: expected {what}, got {value!r}")
+
+    if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+        if not isinstance(value, bool):
+            raise bad("true or false")
+        return value
+    number = action.type in (float, int)
+    if action.nargs == 2:
+        if not (isinstance(value, list) and len(value) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+            raise bad("two numbers, e.g. [0.146, 0.292]")
+        return [float(v) for v in value]
+    if number:
+        ok = isinstance(value, int) if action.type is int else isinstance(value, (int, float))
+        if isinstance(value, bool) or not ok:
+            raise bad("a whole number" if action.type is int else "a number")
+        return action.type(value)
+    if not isinstance(value, str):
+        raise bad("a string")
+    if action.choices and value not in action.choices:
+        raise ValueError(f"{path}: key {key!r}: {value!r} is not one of {', '.join(action.choices)}")
+    return value
+
+
+def _typed(argv: list[str], actions: dict[str, argparse.Action]) -> set[str]:
+    """Destinations of the flags that appear in ``argv``."""
+    given = {tok.split("=", 1)[0] for tok in argv if tok.startswith("--")}
+    return {dest for dest, a in actions.items() if given & set(a.option_strings)}
+
+
+def apply_file(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentParser) -> argparse.Namespace:
+    """``args`` of ``jaxsph run FILE.toml ...`` with the file's settings filled in where no flag was typed."""
+    path = args.scene
+    try:
+        with open(path, "rb") as f:
+            cfg = tomllib.load(f)
+    except OSError as exc:
+        raise ValueError(f"scene: cannot read {path!r} ({exc.strerror or exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"scene: {path} is not valid TOML ({exc})") from None
+    actions = settings(parser)
+    allowed = sorted(d.replace("_", "-") for d in actions if d not in ("dump_config",))
+    if "scene" not in cfg:
+        raise ValueError(f"{path}: needs a 'scene' key (one of the scene names)")
+    typed = _typed(argv, actions)
+    for key, value in cfg.items():
+        dest = key.replace("-", "_")
+        if dest not in actions or dest == "dump_config":
+            raise ValueError(f"{path}: unknown key {key!r}; allowed: {', '.join(allowed)}")
+        value = _check(path, key, value, actions[dest])
+        if dest not in typed:
+            setattr(args, dest, value)
+    if args.scene.endswith(".toml"):
+        raise ValueError(f"{path}: 'scene' must name a scene, not another file")
+    return args
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(value)
+
+
+def dump(values: dict) -> str:
+    """A TOML file of ``values`` (``None`` values and reporting settings left out; keys with dashes)."""
+    lines = ["# jaxsph run settings: `jaxsph run THIS_FILE`; flags on the command line override them"]
+    for dest, value in values.items():
+        if value is not None and dest not in NOT_DUMPED:
+            lines.append(f"{dest.replace('_', '-')} = {_toml(value)}")
+    return "\n".join(lines) + "\n"
