@@ -18,7 +18,7 @@ NOT_DUMPED = ("out", "quiet", "dump_config", "frames", "movie")
 
 def settings(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
     """The ``run`` parser's settings by destination name (the positional ``scene`` included)."""
-    return {a.dest: a for a in parser._actions if a.dest != "help"}
+    return {a.dest: a for a in parser._actions if a.dest != "help"}  # argparse lists its actions only here
 
 
 def _check(path: str, key: str, value, action: argparse.Action):
@@ -26,7 +26,7 @@ def _check(path: str, key: str, value, action: argparse.Action):
     def bad(what):
         return ValueError(f"{path}: key {key!r}: expected {what}, got {value!r}")
 
-    if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+    if action.nargs == 0:  # a switch (store_true / store_false)
         if not isinstance(value, bool):
             raise bad("true or false")
         return value
