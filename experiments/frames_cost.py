@@ -19,13 +19,14 @@ jax.config.update("jax_enable_x64", True)
 
 from jaxsph import koshizuka_oka, simulate  # noqa: E402
 from jaxsph.frames import frame_times, write_frames, write_movie  # noqa: E402
+from jaxsph.simulate import setup  # noqa: E402
 
 OUT = os.path.join(os.path.dirname(__file__), "results", "frames_cost.json")
 
 
 def main(repeats: int = 3):
     scene = koshizuka_oka(dr=0.004)
-    every = frame_times(scene.t_end, 0.005, 1)
+    every = frame_times(scene.t_end, setup(scene, scene.t_end)[0], 1)
     plain, kept = [], []
     for _ in range(repeats):
         plain.append(simulate(scene, progress=False).runtime_s)

@@ -206,19 +206,35 @@ def _writable_dir(path: str) -> str:
     return path
 
 
+def _model(physics) -> dict:
+    """The model a run uses, named as its flags name it: ``ppe_source``, ``surface``, ``tension``."""
+    return {"ppe_source": _named(PPE_SOURCES, physics, ("source", "relaxation")),
+            "surface": _named(SURFACES, physics, ("surface_gradient", "dry_walls")), "tension": physics.tension}
+
+
 def _settings(args, scene, physics) -> dict:
     """What ``jaxsph run`` will compute, as the values of its flags (for ``--dump-config``)."""
     values = {"scene": scene.name, "dr": scene.dr, "kernel": scene.kernel, "h_ratio": scene.h_ratio,
-              "t_end": scene.t_end if args.t_end is None else args.t_end, "dt_out": args.dt_out}
+              "t_end": _t_end(scene, args), "dt_out": args.dt_out}
     if scene.name in ("dam-break", "hydrostatic"):
         values["column"] = list(scene.column)
     if scene.name == "dam-break":
         values["tank"] = list(scene.tank)
-    values.update(gate_speed=scene.gate_speed, nu=scene.nu, cfl=args.cfl,
-                  ppe_source=_named(PPE_SOURCES, physics, ("source", "relaxation")),
-                  surface=_named(SURFACES, physics, ("surface_gradient", "dry_walls")), tension=physics.tension,
+    values.update(gate_speed=scene.gate_speed, nu=scene.nu, cfl=args.cfl, **_model(physics),
                   preconditioner=args.preconditioner, float32=args.float32, strict=args.strict)
     return values
+
+
+def _t_end(scene, args) -> float:
+    return scene.t_end if args.t_end is None else args.t_end
+
+
+def _plan(scene, args):
+    """``(t_end, n_frames, n_sub, dt)`` of the run (``simulate.setup``), known before anything is built."""
+    from .simulate import output_interval, setup
+
+    t_end = _t_end(scene, args)
+    return (t_end, *setup(scene, t_end, output_interval(t_end, args.dt_out), args.cfl))
 
 
 def _options(args) -> dict:
@@ -261,9 +277,7 @@ def run(args) -> int:
         result, failed = exc.result, None
     summary = result.summary()
     summary["precision"] = "float32" if args.float32 else "float64"
-    summary["ppe_source"] = _named(PPE_SOURCES, physics, ("source", "relaxation"))
-    summary["surface"] = _named(SURFACES, physics, ("surface_gradient", "dry_walls"))
-    summary["tension"] = physics.tension
+    summary.update(_model(physics))
     summary["preconditioner"] = args.preconditioner
     written = _write_outputs(out, result, summary)
     extra = _write_frames(written, result, args)
@@ -319,9 +333,8 @@ def _frame_times(scene, args):
         return None
     from .frames import frame_times
 
-    t_end = scene.t_end if args.t_end is None else args.t_end
-    every = 1 if args.frames is None else args.frames
-    return frame_times(t_end, min(0.005, t_end) if args.dt_out is None else args.dt_out, every)
+    t_end, n_frames, _, _ = _plan(scene, args)
+    return frame_times(t_end, n_frames, 1 if args.frames is None else args.frames)
 
 
 def _write_frames(out: str, result, args) -> list[str]:
@@ -343,10 +356,8 @@ def _announce(scene, args) -> None:
     """The run's estimate (``estimate.estimate``), printed before anything is compiled (with ``--quiet``,
     where ``simulate`` prints nothing)."""
     from .estimate import estimate
-    from .simulate import setup
 
-    t_end = scene.t_end if args.t_end is None else args.t_end
-    n_frames, n_sub, dt = setup(scene, t_end, min(0.005, t_end) if args.dt_out is None else args.dt_out, args.cfl)
+    _, n_frames, n_sub, dt = _plan(scene, args)
     print(f"[jaxsph] {scene.name}: {estimate(scene, n_frames * n_sub, dt).describe()}", file=sys.stderr, flush=True)
 
 

@@ -46,10 +46,7 @@ def comparison_table(runs) -> str:
 
 def compare_runs(dirs, out: str) -> str:
     """Write ``out/compare.png`` and ``out/compare.md`` for the run directories ``dirs``; returns the table."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plotting import plt  # the non-interactive backend
 
     runs = load_runs(dirs)
     table = comparison_table(runs)

@@ -20,25 +20,29 @@ from .particles import DUMMY, FLUID, PAD, WALL
 __all__ = ["frame_times", "surface_flags", "write_frames", "read_collection", "write_movie"]
 
 
-def frame_times(t_end: float, dt_out: float, every: int) -> list[float]:
-    """The times [s] of the kept frames: every ``every``-th output interval from 0 to ``t_end``."""
+def frame_times(t_end: float, n_frames: int, every: int) -> list[float]:
+    """The times [s] of the kept frames: every ``every``-th of the ``n_frames`` output intervals of a run to
+    ``t_end`` (``simulate.setup``), from 0 to ``t_end``."""
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"frames: must be a whole number of output intervals >= 1, got {every!r}")
-    n = max(1, round(t_end / dt_out))
-    return [k * t_end / n for k in range(0, n + 1, every)]
+    return [k * t_end / n_frames for k in range(0, n_frames + 1, every)]
 
 
-def surface_flags(result, beta: float = 0.98, rho0: float = 1000.0) -> list[np.ndarray]:
-    """``(m,)`` free-surface flags of every snapshot of ``result``: eq. (17) on the summation density at the
-    snapshot's positions, for fluid and wall particles."""
+def surface_flags(result) -> list[np.ndarray]:
+    """``(m,)`` free-surface flags of every snapshot of ``result``: eq. (17), ``rho < beta rho0`` with the
+    scene's ``beta`` and ``rho0``, on the summation density at the snapshot's positions, for fluid and wall
+    particles."""
     import jax
     import jax.numpy as jnp
 
     from .kernels import Kernel
     from .neighbours import build_neighbours
     from .operators import density, make_pairs
+    from .simulate import physics_for
 
     scene, grid = result.scene, result.grid
+    physics = physics_for(scene, coarse=None)
+    beta, rho0 = physics.beta, physics.rho0
     kernel, h = Kernel(scene.kernel), result.params["h_ratio"] * scene.dr
     mass = np.asarray(result.state.particles.mass)
 
@@ -87,11 +91,9 @@ def write_movie(result, path: str, fps: int = 20) -> str:
     """A movie of the snapshots: particles coloured by pressure, the time and the front drawn. Writes
     ``path`` as MP4 where matplotlib finds ffmpeg, else the same name with ``.gif`` (Pillow); returns the path
     written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib import animation
+
+    from .plotting import plt  # the non-interactive backend
 
     scene, snaps = result.scene, result.snapshots
     if not animation.writers.is_available("ffmpeg"):

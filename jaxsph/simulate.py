@@ -30,7 +30,7 @@ from .pressure import make_aggregates
 from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step, with_coarse, with_neighbours
 
-__all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "CFL_MAX", "CFL_RANGE", "SERIES",
+__all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "output_interval", "CFL_MAX", "CFL_RANGE", "SERIES",
            "PAPER_METHOD", "CFL_DEFAULT"]
 
 #: the ``Physics`` options of the paper's method, where a scene or the defaults differ from it: the
@@ -94,6 +94,13 @@ def _deferred_interrupt():
 
 #: at most this many seconds between two progress lines of a run
 PROGRESS_EVERY_S = 5.0
+#: the default output interval [s] (one frame of the series)
+DT_OUT = 0.005
+
+
+def output_interval(t_end: float, dt_out: float | None = None) -> float:
+    """The output interval of a run to ``t_end``: ``dt_out``, or ``DT_OUT`` (``t_end`` if that is shorter)."""
+    return min(DT_OUT, t_end) if dt_out is None else dt_out
 
 #: side of the coarse-correction boxes of the PPE preconditioner, in particle spacings (measured on
 #: case 1 at dr = 0.003, 0.1 s: 8 / 12 / 16 spacings give 23.1 / 22.4 / 23.5 s, CG 37 / 49 / 60)
@@ -381,7 +388,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
         raise ValueError(f"cfl: {cfl!r} outside the allowed range [{lo}, {hi}] for the PPE source {source!r} "
                          f"(the stability suite: below {lo} the source gains energy; the default is {CFL_DEFAULT})")
-    dt_out = min(0.005, t_end) if dt_out is None else dt_out
+    dt_out = output_interval(t_end, dt_out)
     if isinstance(dt_out, bool) or not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
         raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")
     params = params or Params(scene.h_ratio, scene.nu)
@@ -492,7 +499,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
                           f"{n_frames * n_sub}  CG {int(np.median(it))} it (max {int(it.max())})  "
                           f"{runtime:.1f} s")
     if hits:
-        notes.append(f"interrupted (Ctrl-C) at t = {float(state.t):.4f} s, after {done} of {n_frames} frames")
+        interrupted = f"interrupted (Ctrl-C) at t = {float(state.t):.4f} s"
+        notes.append(f"{interrupted}, after {done} of {n_frames} frames")
     if stops[0]:
         notes.append(f"{stops[0]} time(s) a fluid particle reached a wall row (t = {stops[1]:.4f} to "
                      f"{stops[2]:.4f} s) and was stopped at the wall face (the wall guard, step.Physics.walls)")
@@ -514,5 +522,5 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         result.notes.append("stopped: " + error)
         raise SimulationError(error, result)
     if hits:
-        raise Interrupted(f"interrupted (Ctrl-C) at t = {float(state.t):.4f} s", result)
+        raise Interrupted(interrupted, result)
     return result
