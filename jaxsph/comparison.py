@@ -37,8 +37,9 @@ def comparison_table(runs) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, s in runs:
         mre = {e["file"]: e["mre"] for e in s.get("errors", []) if "mre" in e}
-        row = [name, s.get("scene", "?"), f"{s.get('dr', float('nan')):g}", str(s.get("particles", {}).get("total", "?")),
-               str(s.get("steps", "?")), f"{s.get('runtime_s', float('nan')):.2f}", str(s.get("fluid_wall_stops", "?"))]
+        row = [name, s.get("scene", "?"), f"{s.get('dr', float('nan')):g}",
+               str(s.get("particles", {}).get("total", "?")), str(s.get("steps", "?")),
+               f"{s.get('runtime_s', float('nan')):.2f}", str(s.get("fluid_wall_stops", "?"))]
         row += [f"{mre[f]:.2f}" if f in mre else "-" for f in files]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)

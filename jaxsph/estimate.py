@@ -15,8 +15,8 @@ import dataclasses
 import math
 import os
 
-__all__ = ["RunEstimate", "estimate", "particle_count", "available_memory", "grid_bytes", "check_memory", "MEMORY_BASE", "MEMORY_PER_PARTICLE",
-           "SECONDS_PER_PARTICLE_STEP"]
+__all__ = ["RunEstimate", "estimate", "particle_count", "available_memory", "grid_bytes", "check_memory",
+           "MEMORY_BASE", "MEMORY_PER_PARTICLE", "SECONDS_PER_PARTICLE_STEP"]
 
 #: peak resident memory of ``jaxsph run`` without particles (the Python, JAX and XLA runtime, compilation) [bytes]
 MEMORY_BASE = 900e6

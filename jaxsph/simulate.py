@@ -30,8 +30,8 @@ from .pressure import make_aggregates
 from .scenes import Scene
 from .step import Params, Physics, State, make_step, n_substeps, time_step, with_coarse, with_neighbours
 
-__all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "output_interval", "CFL_MAX", "CFL_RANGE", "SERIES",
-           "PAPER_METHOD", "CFL_DEFAULT"]
+__all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "output_interval",
+           "CFL_MAX", "CFL_RANGE", "SERIES", "PAPER_METHOD", "CFL_DEFAULT"]
 
 #: the ``Physics`` options of the paper's method, where a scene or the defaults differ from it: the
 #: pressure keeps its tension, the summation-density source (eq. 14) and eq. (7) on the free surface
