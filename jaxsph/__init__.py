@@ -1,7 +1,7 @@
 """jaxsph: differentiable incompressible SPH (ISPH) in JAX.
 
 The public API; the code lives in one module per concept (kernels, neighbours, operators, pressure,
-step, scenes, simulate, probes, diagnostics, plotting, cli).
+surface, step, scenes, models, simulate, probes, diagnostics, plotting, cli).
 """
 
 from . import _xla  # noqa: F401  (XLA:CPU flags; must run before jax creates its backend)
@@ -9,6 +9,7 @@ from .diagnostics import DATASETS as DATASETS, compare as compare, errors as err
 from .diagnostics import front as front, height_at as height_at, load_csv as load_csv
 from .frames import write_frames as write_frames, write_movie as write_movie
 from .kernels import KERNELS as KERNELS, Kernel as Kernel, get_kernel as get_kernel
+from .models import EXTRAPOLATED as EXTRAPOLATED, PAPER_METHOD as PAPER_METHOD
 from .neighbours import Grid as Grid, Neighbours as Neighbours, build_neighbours as build_neighbours
 from .neighbours import make_grid as make_grid
 from .operators import density as density, make_pairs as make_pairs

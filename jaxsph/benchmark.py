@@ -127,9 +127,9 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     from .neighbours import build_neighbours
     from .operators import density, make_pairs
     from .particles import FLUID
-    from .pressure import assemble_ppe, coarse_inverse, solve_ppe
+    from .pressure import coarse_inverse, solve_ppe
     from .simulate import physics_for, setup
-    from .step import Params, make_step
+    from .step import Params, make_step, pressure_system
 
     physics = physics_for(scene, **physics_kw)
     grid = scene.grid(scene.t_end)
@@ -150,13 +150,15 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
 
     cache = state.coarse  # the coarse matrix carried from step to step (``Physics.coarse_every``)
 
+    u_star = jnp.where(fluid, P.vel + jnp.array([0.0, -physics.g]) * dt, P.vel)
+    held = None if cache is None else eqx.tree_at(lambda c: c.age, cache, jnp.asarray(0, jnp.int32))
+
     def assemble(pos, nb):
         pairs = make_pairs(pos, nb, physics.kernel, h)
         rho = density(pairs, P.mass)
-        src = (physics.rho0 - rho) / (physics.rho0 * dt**2)
-        return assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, src,
-                            boxes=physics.coarse, pos=pos, coarse_inv=None if cache is None else cache.inv,
-                            refresh=None if cache is None else jnp.asarray(False))
+        _, system, b, _, _ = pressure_system(physics, pairs, P, pos, u_star, rho, dt, physics.kernel,
+                                             params.h_ratio, held)
+        return system, b, None
 
     def refresh(system, pos):
         return coarse_inverse(system, pos, physics.coarse)[1]

@@ -65,16 +65,14 @@ def _parser() -> argparse.ArgumentParser:
                         + "; ".join(f"{lo}-{hi} with the {'paper' if s == 'density' else s} source"
                                     for s, (lo, hi) in CFL_RANGE.items()) + ")")
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
-                   help="PPE right-hand side: the paper's density-invariant eq. (14) on the summation "
-                        "density; the mixed velocity-divergence + relaxed (0.05) density source; or eq. (14) "
-                        "on the continuity density plus 0.3 of the summation density's compression (no "
-                        "free-surface artefact, stable down to CFL 0.1). Default: the scene's (paper; "
-                        "continuity for hydrostatic)")
+                   help="PPE right-hand side: continuity (the default: eq. (14) on the density integrated by "
+                        "continuity, plus 0.3 of the summation density's compression); paper (eq. (14) on the "
+                        "summation density); mixed (velocity divergence + 0.05 of the density source)")
     r.add_argument("--surface", choices=tuple(SURFACES), default=None,
-                   help="pressure gradient on free-surface particles: the paper's eq. (7), or consistent (the "
-                        "first-order corrected gradient over rho0, and no PPE coupling to dry walls: holds a "
-                        "tank at rest, but is not momentum-conserving). Default: the scene's (paper; "
-                        "consistent for hydrostatic)")
+                   help="free surface: extrapolated (the default: the surface particles' pressure extrapolated "
+                        "to zero half a spacing outside them, so that water at rest stays at rest and the "
+                        "pressure does no work on a divergence-free flow); paper (p = 0 on the surface "
+                        "particles, eq. 17)")
     r.add_argument("--tension", dest="tension", action="store_true", default=None,
                    help="keep the PPE's negative pressures (the paper's method; they can pull particles "
                         "together and kick them apart at fine spacings). Default: negative pressures are set "

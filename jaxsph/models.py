@@ -1,17 +1,20 @@
 """Named models: the ``step.Physics`` options behind each name that the command line, the scenes and the
 studies use, and the naming of a ``Physics`` by them.
 
-- ``PAPER_METHOD``: the method of the paper, where the defaults differ from it (the pressure keeps its
-  tension, the summation-density source of eq. 14 and eq. 7 on the free surface); ``reproduce`` runs it.
+- The defaults (``step.Physics()``): the paper's source and free surface, negative pressures set to 0.
+- ``PAPER_METHOD``: the method of the paper (the summation-density source of eq. 14, p = 0 on the surface
+  particles, the pressure keeps its tension); ``reproduce`` runs it.
+- ``EXTRAPOLATED``: the continuity source (relaxation 0.3) with the extrapolated free surface (module
+  ``surface``), which holds a tank of water at rest; the hydrostatic scene runs it.
 - ``PPE_SOURCES`` (``--ppe-source``) and ``SURFACES`` (``--surface``): the choices of the PPE source and of
-  the pressure gradient on the free surface (``step.Physics.source``, ``surface_gradient``, ``dry_walls``).
+  the free surface (``step.Physics.source``, ``relaxation``, ``surface``).
 """
 
 from __future__ import annotations
 
-__all__ = ["PAPER_METHOD", "PPE_SOURCES", "SURFACES", "describe"]
+__all__ = ["PAPER_METHOD", "EXTRAPOLATED", "PPE_SOURCES", "SURFACES", "describe"]
 
-PAPER_METHOD = {"tension": True, "source": "density", "surface_gradient": "symmetric", "dry_walls": False}
+PAPER_METHOD = {"tension": True, "source": "density", "surface": "paper"}
 #: ``--ppe-source`` name -> the ``Physics`` options it sets
 PPE_SOURCES = {
     "paper": {"source": "density"},
@@ -20,15 +23,16 @@ PPE_SOURCES = {
 }
 #: ``--surface`` name -> the ``Physics`` options it sets
 SURFACES = {
-    "paper": {"surface_gradient": "symmetric", "dry_walls": False},
-    "consistent": {"surface_gradient": "corrected", "dry_walls": True},
+    "paper": {"surface": "paper"},
+    "extrapolated": {"surface": "extrapolated"},
 }
+EXTRAPOLATED = {**PPE_SOURCES["continuity"], **SURFACES["extrapolated"]}
 
 
 def _named(table: dict, physics, keys) -> str:
     """The first name in ``table`` whose options ``physics`` has (else its ``keys`` written out)."""
     for name, opts in table.items():
-        if all(getattr(physics, k) == v for k, v in opts.items()):
+        if all((physics.alpha if k == "relaxation" else getattr(physics, k)) == v for k, v in opts.items()):
             return name
     return ", ".join(f"{k}={getattr(physics, k)}" for k in keys)
 
@@ -36,4 +40,4 @@ def _named(table: dict, physics, keys) -> str:
 def describe(physics) -> dict:
     """The model of a ``step.Physics`` as its flags name it: ``ppe_source``, ``surface``, ``tension``."""
     return {"ppe_source": _named(PPE_SOURCES, physics, ("source", "relaxation")),
-            "surface": _named(SURFACES, physics, ("surface_gradient", "dry_walls")), "tension": physics.tension}
+            "surface": _named(SURFACES, physics, ("surface",)), "tension": physics.tension}

@@ -14,7 +14,9 @@ Boundary conditions are built in so that the operator stays symmetric positive-d
   identity rows;
 - a dummy particle's pressure is that of its wall particle (``wall_of``), ``p = P u`` with a
   prolongation ``P``; the dummy's row of the Laplacian is folded into its wall particle's row
-  (``A = P^T L P``, a Galerkin restriction), which keeps ``A`` symmetric. Dummies carry no source.
+  (``A = P^T L P``, a Galerkin restriction), which keeps ``A`` symmetric. Dummies carry no source;
+- with the default free surface (``surface.extrapolation``) a surface particle's pressure is a row of
+  ``P`` too, ``p_s = sum_j e_sj u_j``; its source is folded onto its donors with the factor ``fold``.
 
 Unknowns are stored in full ``(n,)`` vectors; rows that are not unknowns are an identity block
 decoupled from the rest (``A = diag(A_uu, I)``, right-hand side 0), so ``A`` is SPD on all of R^n
@@ -64,6 +66,8 @@ class PoissonSystem(eqx.Module):
         a_sum: ``(n,)`` row sums ``sum_j a_ij``.
         agg: ``(n,)`` aggregate of each unknown (``n_c`` elsewhere), or None (Jacobi only).
         coarse_inv: ``(n_c, n_c)`` ``A_c^-1`` of the coarse correction, or None.
+        ext, ext_t: ``(n, k)`` the surface rows of ``P`` (``surface.extrapolation``: ``e`` at the surface
+            particles' slots, ``e_t`` the same weights at the donors' slots), or None (p = 0 on the surface).
     """
 
     idx: Int[Array, "n k"]
@@ -75,6 +79,8 @@ class PoissonSystem(eqx.Module):
     a_sum: Float[Array, " n"]
     agg: Int[Array, " n"] | None = None
     coarse_inv: Float[Array, "c c"] | None = None
+    ext: Float[Array, "n k"] | None = None
+    ext_t: Float[Array, "n k"] | None = None
 
     @property
     def wet(self) -> Bool[Array, " n"]:
@@ -82,8 +88,12 @@ class PoissonSystem(eqx.Module):
         return gather(self.active, self.owner)
 
     def expand(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
-        """``p = P u``: pressure of every particle (0 on the free surface, a dummy's from its wall)."""
-        return gather(jnp.where(self.active, u, 0.0), self.owner)
+        """``p = P u``: pressure of every particle (a dummy's from its wall; on the free surface 0, or the
+        extrapolated ``sum_j e_sj u_j``)."""
+        own = jnp.where(self.active, u, 0.0)
+        if self.ext is not None:
+            own = own + jnp.sum(self.ext * gather(own, self.idx), axis=1)
+        return gather(own, self.owner)
 
     def laplacian(self, p: Float[Array, " n"]) -> Float[Array, " n"]:
         """``(L p)_i = sum_j a_ij (p_i - p_j) = (sum_j a_ij) p_i - sum_j a_ij p_j`` for every particle."""
@@ -94,8 +104,18 @@ class PoissonSystem(eqx.Module):
         n = q.shape[0]
         return jax.ops.segment_sum(q, self.owner, num_segments=n + 1)[:n]
 
+    def fold_t(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``P^T q``: ``fold``, then each surface row's entry added to its donors with its weights."""
+        q = self.fold(q)
+        if self.ext is None:
+            return q
+        return q + jnp.sum(self.ext_t * gather(q, self.idx), axis=1)
+
     def matvec(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
-        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather)."""
+        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather
+        where ``P`` has no surface rows)."""
+        if self.ext is not None:
+            return jnp.where(self.active, self.fold_t(self.laplacian(self.expand(u))), u)
         own = _unknown_of(self.active, self.owner)
         lpu = self.a_sum * gather(u, own) - jnp.sum(self.a * gather(u, self.cols), axis=1)
         return jnp.where(self.active, self.fold(lpu), u)
@@ -147,31 +167,44 @@ def make_aggregates(lo, hi, size: float) -> Aggregates:
 def coarse_inverse(system: PoissonSystem, pos, boxes: Aggregates):
     """The aggregate of each unknown and ``A_c^-1`` for ``A_c = Z^T A Z`` (see the module docstring).
 
-    ``A_c`` from the pair weights: a pair ``(q, j)`` (``q`` folded onto its unknown ``o(q)`` in box
-    ``I``) adds ``a_qj`` to ``A_c[I, I]`` unless ``o(j)`` is an unknown of the same box, and
-    ``-a_qj`` to ``A_c[I, J]`` when ``o(j)`` is an unknown of another box ``J``. Boxes are at least a
+    ``A_c`` from the pair weights: with ``z_q`` the weight of particle ``q`` in ``P Z`` (1 where its pressure
+    is an unknown's, ``sum_j e_sj`` on a surface row), a pair ``(q, j)`` (``q`` folded onto its unknown
+    ``o(q)`` in box ``I``) adds ``a_qj z_q (z_q - z_j)`` to ``A_c[I, I]`` when ``o(j)`` is in the same box
+    (else ``a_qj z_q^2``) and ``-a_qj z_q z_j`` to ``A_c[I, J]`` when it is in another box ``J``. Boxes are at least a
     kernel support wide, so ``J`` is one of the 8 boxes around ``I``; a coupling further away (not
     expected) keeps its diagonal part only, which leaves ``A_c`` SPD. Empty boxes get a unit diagonal.
     ``pos``: ``(n, 2)`` positions. Returns ``(agg (n,), A_c^-1 (n_c, n_c))``.
     """
-    a, idx, wet = system.a, system.idx, system.wet
+    a, idx = system.a, system.idx
     nx, ny = boxes.shape
     nc = boxes.count
     c_own = gather(boxes.coords(pos), system.owner)  # (n, 2) box of each particle's unknown
     d = gather(c_own, idx) - c_own[:, None, :]  # (n, k, 2) box offset of the neighbour's unknown
-    other = gather(wet, idx)
     near = jnp.all(jnp.abs(d) <= 1, axis=-1)
     stencil = (d[..., 0] + 1) * 3 + (d[..., 1] + 1)  # 0..8; 4: the same box
-    same = other & near & (stencil == 4)
-    w = jnp.where(wet[:, None], a, 0.0)
-    box = jnp.where(wet, c_own[:, 0] * ny + c_own[:, 1], nc)  # nc: not an unknown's row
-    off = jnp.where(other & near & ~same, -w, 0.0)
+    if system.ext is None:  # every weight is 0 or 1
+        wet = system.wet
+        other = gather(wet, idx)
+        same = other & near & (stencil == 4)
+        w = jnp.where(wet[:, None], a, 0.0)
+        box = jnp.where(wet, c_own[:, 0] * ny + c_own[:, 1], nc)  # nc: not an unknown's row
+        off = jnp.where(other & near & ~same, -w, 0.0)
+        row_diag = jnp.where(same, 0.0, w)
+    else:
+        z = _coarse_weights(system)
+        z_j = gather(z, idx)
+        other = z_j > 0
+        same = other & near & (stencil == 4)
+        w = a * z[:, None]
+        box = jnp.where(z > 0, c_own[:, 0] * ny + c_own[:, 1], nc)  # nc: no unknown's row
+        off = jnp.where(other & near & ~same, -w * z_j, 0.0)
+        row_diag = jnp.where(same, w * (z[:, None] - z_j), w * z[:, None])
     # each particle's couplings summed per stencil slot (a dense (n, k, 9) one-hot contraction), then the
     # (n, 9) rows summed per box: 9x fewer scattered elements than scattering every pair
     slot = jnp.where(near, stencil, 4)
     per = jnp.sum(jnp.where(slot[..., None] == jnp.arange(9), off[..., None], 0.0), axis=1)  # (n, 9)
     s = jax.ops.segment_sum(per, box, num_segments=nc + 1)[:nc]
-    diag = jax.ops.segment_sum(jnp.sum(jnp.where(same, 0.0, w), axis=1), box, num_segments=nc + 1)[:nc]
+    diag = jax.ops.segment_sum(jnp.sum(row_diag, axis=1), box, num_segments=nc + 1)[:nc]
     s = s.at[:, 4].add(diag)  # (n_c, 9) stencil of every box
     bx, by = np.divmod(np.arange(nc), ny)
     ox, oy = np.divmod(np.arange(9), 3)
@@ -189,6 +222,12 @@ def coarse_inverse(system: PoissonSystem, pos, boxes: Aggregates):
     return coarse_aggregates(system, pos, boxes), 0.5 * (inv + inv.T)
 
 
+def _coarse_weights(system: PoissonSystem) -> Float[Array, " n"]:
+    """``(n,)`` each particle's weight in ``P Z`` on its unknown's box: 1 where its pressure is an unknown's,
+    ``sum_j e_sj`` on a surface row (its donors are taken to share its box), 0 elsewhere."""
+    return system.wet.astype(system.a.dtype) + jnp.sum(system.ext, axis=1)
+
+
 def coarse_aggregates(system: PoissonSystem, pos, boxes: Aggregates) -> Int[Array, " n"]:
     """``(n,)`` the box of each unknown (``n_c`` for every other particle): the columns of ``Z``."""
     c = boxes.coords(pos)  # an unknown is its own owner
@@ -196,16 +235,18 @@ def coarse_aggregates(system: PoissonSystem, pos, boxes: Aggregates) -> Int[Arra
 
 
 def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source,
-                 dry_walls: bool = False, boxes: Aggregates | None = None, pos=None, coarse_inv=None,
-                 refresh=None):
+                 boxes: Aggregates | None = None, pos=None, coarse_inv=None, refresh=None, free=None,
+                 extrapolation=None, fold: float = 1.0):
     """The PPE at the predicted positions.
 
     Args:
         pairs: pair geometry at ``r*``; rho: ``(n,)`` ``rho*``; mass, kind, wall_of: ``(n,)``.
         source: ``(n,)`` the right-hand side ``s_i`` of ``div(grad p / rho)_i = s_i``; eq. (14):
             ``s_i = (rho0 - rho*_i) / (rho0 dt^2)``.
-        dry_walls: drop couplings between boundary particles where one belongs to a dry wall (see
-            ``step.Physics``); the weights stay symmetric.
+        free: ``(n,)`` the free-surface particles (default: eq. 17, ``rho* < beta rho0``; see
+            ``surface.free_surface``).
+        extrapolation: ``(e, e_t)`` of ``surface.extrapolation``: the surface rows of ``P``; their source
+            is folded onto the donors multiplied by ``fold`` (``b_j += fold sum_s e_sj b_s``).
         boxes, pos: the aggregates of the coarse correction and the ``(n, 2)`` positions ``r*``
             (``boxes=None``: Jacobi preconditioning only).
         coarse_inv, refresh: a ``(n_c, n_c)`` ``A_c^-1`` from an earlier step, reused unless the traced
@@ -217,25 +258,25 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     """
     n = rho.shape[0]
     solid = (kind == FLUID) | (kind == WALL)
-    free_surface = solid & (rho < beta * rho0)  # eq. (17)
+    free_surface = solid & (rho < beta * rho0) if free is None else free  # eq. (17)
     active = solid & ~free_surface
     owner = jnp.where(solid | (kind == DUMMY), wall_of, n)
     a = laplacian_weights(pairs, rho, mass)
-    if dry_walls:
-        # pairs of wall/dummy particles where one of them belongs to a dry wall (its wall particle is
-        # on the free surface) carry no PPE coupling: a dry wall is not a free surface of the fluid
-        boundary = (kind == WALL) | (kind == DUMMY)
-        dry = boundary & ~gather(active, owner)  # PoissonSystem.wet, before the system exists
-        a = jnp.where((boundary[:, None] & gather(dry, pairs.idx)) | (dry[:, None] & gather(boundary, pairs.idx)),
-                      0.0, a)
     same = gather(owner, pairs.idx) == owner[:, None]
     a_sum = jnp.sum(a, axis=1)
     row = a_sum - jnp.sum(jnp.where(same, a, 0.0), axis=1)
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]
+    b = -mass * source
+    e = e_t = None
+    if extrapolation is not None:
+        e, e_t = extrapolation
+        # the surface rows' part of diag(P^T L P), without the couplings between two surface rows
+        diag = diag + jnp.sum(e_t * (e_t * gather(a_sum, pairs.idx) - 2.0 * a), axis=1)
+        b = b + jnp.sum(e_t * gather(fold * b, pairs.idx), axis=1)
     diag = jnp.where(active, diag, 1.0)
-    b = jnp.where(active, -mass * source, 0.0)
+    b = jnp.where(active, b, 0.0)
     cols = jnp.where(pairs.valid, gather(_unknown_of(active, owner), pairs.idx), n)
-    system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum)
+    system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, ext=e, ext_t=e_t)
     if boxes is not None:
         if coarse_inv is None:
             agg, inv = coarse_inverse(system, pos, boxes)
@@ -244,7 +285,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
             inv = lax.cond(refresh, lambda: coarse_inverse(system, pos, boxes)[1], lambda: coarse_inv)
         # a preconditioner changes how CG reaches the solution, not the solution: no derivative needed
         # (and none carried from step to step in ``State.coarse``)
-        system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, lax.stop_gradient(inv))
+        system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, lax.stop_gradient(inv), e, e_t)
     return system, b, free_surface
 
 

@@ -56,7 +56,7 @@ PAPER = {
 }
 
 #: engine modules whose source defines the physics of a run (their hash keys the cache)
-PHYSICS_MODULES = ("kernels", "particles", "neighbours", "operators", "pressure", "step", "scenes",
+PHYSICS_MODULES = ("kernels", "particles", "neighbours", "operators", "pressure", "surface", "step", "scenes",
                    "simulate", "diagnostics")
 
 
@@ -436,6 +436,38 @@ def _figures(sweep: Sweep, runs, refs, kern, out) -> list[str]:
     return made
 
 
+def _extrapolated_section(out) -> list[str]:
+    """The REPORT's section on the extrapolated free surface (``models.EXTRAPOLATED``), with the numbers of
+    ``model.json`` when ``experiments/model.py`` has written it next to the report."""
+    lines = ["## The extrapolated free surface", "",
+             "The paper's method cannot hold a tank of water at rest: p = 0 on the surface particles' centres leaves a "
+             "flat surface half the force that holds it up. `models.EXTRAPOLATED` (the hydrostatic scene's model, "
+             "`--ppe-source continuity --surface extrapolated`; docs/method.md) extrapolates the surface particles' "
+             "pressure to zero half a spacing outside them (`p_s = sum_j e_sj p_j`, rows of the PPE's prolongation), "
+             "writes eq. (7) and the divergence with `rho0` (an adjoint pair), multiplies the surface pressure in "
+             "eq. (7) by a factor from the kernel that balances the top rows at rest (1.122, phased out where the "
+             "water below is thin), keeps a pressure on the water line's wall particles and none on dry walls, and "
+             "takes the PPE source from the continuity density.", ""]
+    path = os.path.join(out, "model.json")
+    if not os.path.exists(path):
+        return lines + ["(`python experiments/model.py` writes its measurements to `model.json`/`model.md`.)", ""]
+    with open(path) as f:
+        model = json.load(f)
+    main = {"koshizuka-oka": "koshizuka_oka_1996_front_pysph.csv", "cruchaga": "cruchaga_2007_front_ethersph.csv"}
+    lines += ["From `model.md` (`python experiments/model.py`, one core): still water through the dam-break path "
+              "for 2 s, and the dam breaks.", "",
+              "| case | model | displacement [dr] | speed [sqrt(gH)] | pressure RMS % |", "|---|---|---|---|---|"]
+    for r in model["still"]:
+        lines.append(f"| {r['case']} | {r['model']} | {r['displacement_dr']:.3f} | {r['speed_sqrt_gH']:.1e} | "
+                     f"{100 * r['pressure_rms']:.2f} |")
+    lines += ["", "| case | dr | model | front MRE % | E gain % of PE0 | wall stops | run s |", "|---|---|---|---|---|---|---|"]
+    for r in model["dams"]:
+        mre = r["front_mre"].get(main[r["case"]])
+        lines.append(f"| {r['case']} | {r['dr']:g} | {r['model']} | {mre:.2f} | {r['energy_gain_pct']:.4f} | "
+                     f"{r['wall_stops']} | {r['run_s']:.1f} |")
+    return lines + [""]
+
+
 def write_report(sweep: Sweep, tables: dict, figures: list[str], runs, refs, kern, out, total_s: float,
                  n_computed: int) -> str:
     """``REPORT.md``: the tables, figures and a reading generated from the numbers."""
@@ -447,6 +479,7 @@ def write_report(sweep: Sweep, tables: dict, figures: list[str], runs, refs, ker
              "Run time excludes compilation (given separately). Numbers in parentheses are the paper's. "
              "Every run uses the paper's method (`models.PAPER_METHOD`: the pressure keeps its tension; "
              "the package's default sets negative pressures to 0, see docs/method.md).", ""]
+    lines += _extrapolated_section(out)
     lines += ["## Reading", ""]
     for case in CASES:
         beat = num["beat"][case]

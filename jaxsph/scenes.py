@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kernels import Kernel
-from .models import PPE_SOURCES, SURFACES
+from .models import EXTRAPOLATED
 from .neighbours import Grid, make_grid
 from .particles import DUMMY, FLUID, PAD, WALL, Particles
 
@@ -277,20 +277,18 @@ def cruchaga(dr=0.008, **kw) -> Scene:
     return Scene("cruchaga", (0.114, 0.114), (0.42, 0.44), dr, **kw)
 
 
-#: the hydrostatic tank's model (``Scene.physics``): the continuity-density PPE source with 0.3 of the
-#: summation density's compression (``--ppe-source continuity``) and the consistent free surface
-#: (``--surface consistent``: corrected gradient on surface particles, dry walls)
-HYDROSTATIC_PHYSICS = tuple({**PPE_SOURCES["continuity"], **SURFACES["consistent"]}.items())
+#: the hydrostatic tank's model (``Scene.physics``): ``models.EXTRAPOLATED``, the continuity source with the
+#: extrapolated free surface
+HYDROSTATIC_PHYSICS = tuple(EXTRAPOLATED.items())
 
 
 def hydrostatic(width=0.2, depth=0.4, dr=0.01, **kw) -> Scene:
     """A tank of water at rest, filled wall to wall (``width`` x ``depth`` [m], walls ``1.25 depth`` high).
 
-    It runs with ``HYDROSTATIC_PHYSICS``, not the paper's method, which cannot hold a free surface at
-    rest: eq. (7) leaves a surface particle about half the pressure support that balances gravity, and the
-    paper's source reads the truncated ``rho*`` below the surface as an expansion growing like 1/dt^2
-    (measurements: docs/decisions.md). ``physics=()`` runs the package's defaults;
-    ``simulate(..., **models.PAPER_METHOD)`` the paper's method.
+    It runs ``HYDROSTATIC_PHYSICS``. The defaults and the paper's method (``simulate(...,
+    **models.PAPER_METHOD)``) cannot hold it: eq. (7) with p = 0 on the surface particles leaves them about half
+    the pressure force that balances gravity, and the paper's source reads the truncated ``rho*`` below the
+    surface as an expansion growing like 1/dt^2 (docs/decisions.md). ``physics=()`` runs the defaults.
     """
     kw.setdefault("t_end", 1.0)
     kw.setdefault("released", False)

@@ -56,11 +56,11 @@ def _cases(quick: bool) -> list[Case]:
     t_rest = 0.3 if quick else 2.0
     c = [
         Case("hydrostatic", "hydrostatic", tank, t_rest,
-             what="tank at rest, the scene's model: continuity source, consistent free surface"),
+             what="tank at rest, the scene's model: continuity source, extrapolated free surface"),
         Case("probe: hydrostatic, the paper's method", "hydrostatic", tank, t_rest, PAPER_METHOD,
              what="why the scene does not run the paper's method"),
         Case("probe: hydrostatic, paper's source", "hydrostatic", tank, t_rest, PPE_SOURCES["paper"],
-             what="consistent free surface with the summation-density source"),
+             what="extrapolated free surface with the summation-density source"),
         Case("probe: hydrostatic, paper's surface", "hydrostatic", tank, t_rest, SURFACES["paper"],
              what="continuity source with eq. (7) on the free surface"),
     ]

@@ -4,9 +4,15 @@ One step, eqs. (11)-(16) of the paper:
 
 1. predictor: ``u* = u_t + (nu lap u_t + g) dt`` (viscous term only for a viscous scene), ``r* = r_t + u* dt``;
 2. neighbours and summation density ``rho*`` at ``r*`` (eq. 10); free surface ``rho* < beta rho0`` (eq. 17);
-3. PPE ``div(grad p / rho*) = (rho0 - rho*) / (rho0 dt^2)`` (eq. 14) solved matrix-free by CG;
-4. corrector ``u_{t+1} = u* - (grad p / rho*) dt`` (eqs. 13, 15, gradient by eq. 7);
+3. PPE ``div(grad p / rho) = s`` solved matrix-free by CG: the paper's source ``s = (rho0 - rho*) / (rho0 dt^2)``
+   (eq. 14), or that of the density integrated by continuity (``Physics.source``);
+4. corrector ``u_{t+1} = u* - (grad p / rho) dt`` (eqs. 13, 15, gradient by eq. 7);
 5. positions ``r_{t+1} = r_t + (u_{t+1} + u_t) dt / 2`` (eq. 16).
+
+The paper's free surface (``Physics.surface = "paper"``, the default) sets p = 0 on the surface particles and
+divides by ``rho*``. The extrapolated one (``"extrapolated"``, module ``surface``) takes the surface particles'
+pressure from the PPE's unknowns (zero half a spacing outside them) and writes eq. (7) and the divergence with
+``rho0``, which makes them an adjoint pair: the pressure does no work on a divergence-free flow.
 
 Walls and dummies keep their velocity; a moving wall (a gate) is advanced by it. What a scene does not
 need is not traced: no viscosity means no viscous term (and no neighbour search at ``r_t``), no gate
@@ -25,17 +31,18 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import Grid, Neighbours, build_neighbours
-from .operators import (corrected_gradient, density, divergence, gather, make_pairs, pressure_gradient,
-                        viscous_acceleration)
-from .particles import DUMMY, FLUID, PAD, Particles
+from .operators import density, divergence, gather, make_pairs, pressure_gradient, viscous_acceleration
+from .particles import DUMMY, FLUID, PAD, WALL, Particles
 from .pressure import Aggregates, assemble_ppe, solve_ppe
+from .surface import (DELTA, EDGE, SURFACES, extrapolation, flat_gradient, flat_weight, free_surface, pressure_factor,
+                      surface_factor)
 
 #: the PPE source terms (``Physics.source``)
 SOURCES = ("density", "mixed", "continuity")
-#: the pressure gradients on free-surface particles (``Physics.surface_gradient``)
-SURFACE_GRADIENTS = ("symmetric", "corrected")
+#: the continuity source's relaxation factor when none is given (``Physics.relaxation``)
+RELAXATION = 0.3
 
-__all__ = ["SOURCES", "SURFACE_GRADIENTS", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
+__all__ = ["SOURCES", "SURFACES", "RELAXATION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
            "time_step", "with_coarse", "kernel_and_h", "with_neighbours"]
 
 
@@ -58,19 +65,19 @@ class Physics(eqx.Module):
             only. ``simulate.physics_for`` lays boxes of ``COARSE_BOX`` spacings over the tank.
         coarse_every: integer >= 1: with ``State.coarse``, ``A_c^-1`` is recomputed every ``coarse_every``
             steps and reused in between. A stale ``A_c`` is still SPD: it changes the CG count, not ``p``.
-        surface_gradient: pressure gradient on free-surface particles, one of ``SURFACE_GRADIENTS``.
-            ``"symmetric"``: eq. (7) (the paper). ``"corrected"``: ``operators.corrected_gradient`` divided by
-            ``rho0`` (exact for a linear p on a truncated support; not momentum-conserving: docs/decisions.md).
-        source: the PPE right-hand side, one of ``SOURCES``. ``"density"`` (eq. 14): ``(rho0 - rho*) / (rho0 dt^2)``;
-            ``"mixed"`` (Asai et al. 2012): ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``; ``"continuity"``:
-            ``(rho0 - rho_c (1 - dt div u*) + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, with ``rho_c``
-            (``Particles.rho``, ``rho0`` on the free surface) integrated by ``d rho / dt = -rho div u``.
-            Eq. (14) reads a truncated support as expansion and is stiff at small dt (docs/decisions.md).
+        surface: the free-surface treatment, one of ``SURFACES``. ``"paper"`` (default): p = 0 on the surface
+            particles (eq. 17), eq. (7) in ``rho*``. ``"extrapolated"`` (module ``surface``; the hydrostatic
+            scene's): the surface particles' pressure extrapolated to zero half a spacing outside them, its factor
+            ``kappa`` in eq. (7), wet walls at the water line, no force from dry walls, eq. (7) and the divergence
+            in ``rho0``.
+        source: the PPE right-hand side, one of ``SOURCES``. ``"density"`` (eq. 14, default):
+            ``(rho0 - rho*) / (rho0 dt^2)``, which reads a truncated support as expansion and is stiff at small dt
+            (docs/decisions.md); ``"continuity"``: ``(rho0 - rho_c (1 - dt div u*) + alpha min(rho0 - rho*, 0)) /
+            (rho0 dt^2)``, with ``rho_c`` (``Particles.rho``, ``rho0`` on the free surface) integrated by
+            ``d rho / dt = -rho div u``; ``"mixed"`` (Asai et al. 2012): ``div u* / dt + alpha (rho0 - rho*) /
+            (rho0 dt^2)``.
         relaxation: ``alpha`` in [0, 1] of the ``"mixed"`` (required) and ``"continuity"`` sources; ``None``:
-            0 for ``"continuity"``; must be ``None`` for ``"density"``.
-        dry_walls: drop the PPE couplings between wall/dummy particles of which one belongs to a dry wall (its
-            wall particle is on the free surface), so that a dry wall is no p = 0 boundary for the wet wall
-            below it; also keeps dry walls out of the corrected surface gradient.
+            ``RELAXATION`` for ``"continuity"``; must be ``None`` for ``"density"``.
         tension: ``False`` (default): ``p <- max(p, 0)`` after the solve (as in MPS, Koshizuka & Oka), before the
             gradient and the carried pressure. ``True`` (the paper): the PPE's solution, negative where the
             source reads an expansion, which can throw particles apart (docs/decisions.md).
@@ -92,10 +99,9 @@ class Physics(eqx.Module):
     solver: str = eqx.field(static=True, default="pcg")
     coarse: Aggregates | None = eqx.field(static=True, default=None)
     coarse_every: int = eqx.field(static=True, default=1)
-    surface_gradient: str = eqx.field(static=True, default="symmetric")
+    surface: str = eqx.field(static=True, default="paper")
     source: str = eqx.field(static=True, default="density")
     relaxation: float | None = eqx.field(static=True, default=None)
-    dry_walls: bool = eqx.field(static=True, default=False)
     tension: bool = eqx.field(static=True, default=False)
     walls: tuple[float, float, float, float] | None = eqx.field(
         static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
@@ -105,8 +111,8 @@ class Physics(eqx.Module):
             raise ValueError(f"coarse_every: must be an integer >= 1 (steps), got {self.coarse_every!r}")
         if self.source not in SOURCES:
             raise ValueError(f"source: {self.source!r} is not one of {SOURCES}")
-        if self.surface_gradient not in SURFACE_GRADIENTS:
-            raise ValueError(f"surface_gradient: {self.surface_gradient!r} is not one of {SURFACE_GRADIENTS}")
+        if self.surface not in SURFACES:
+            raise ValueError(f"surface: {self.surface!r} is not one of {SURFACES}")
         if self.relaxation is not None:
             if self.source == "density":
                 raise ValueError("relaxation: only the 'mixed' and 'continuity' PPE sources take a relaxation factor")
@@ -115,6 +121,13 @@ class Physics(eqx.Module):
                 raise ValueError(f"relaxation: {self.relaxation!r} outside the allowed range [0, 1]")
         elif self.source == "mixed":
             raise ValueError("relaxation: the 'mixed' PPE source needs a relaxation factor alpha in [0, 1]")
+
+    @property
+    def alpha(self) -> float:
+        """The relaxation factor in effect (``relaxation``, or ``RELAXATION`` for the continuity source)."""
+        if self.relaxation is not None:
+            return float(self.relaxation)
+        return RELAXATION if self.source == "continuity" else 0.0
 
 
 class Params(eqx.Module):
@@ -295,31 +308,15 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         nb = build_neighbours(r_star, mask, radius, grid)
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
-        alpha = physics.relaxation or 0.0
-        source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
-        if physics.source != "density":
-            div_star = divergence(pairs, u_star, rho_star, P.mass)
-            if physics.source == "mixed":
-                source = div_star / dt + alpha * source
-            else:  # continuity: eq. (14) on rho_c, plus alpha times the compression of rho*
-                rho_c = P.rho * (1.0 - dt * div_star)
-                source = (physics.rho0 - rho_c + alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
-        cache = state.coarse
-        refresh = None if cache is None else cache.age >= physics.coarse_every
-        system, b, free = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0,
-                                       physics.beta, source, dry_walls=physics.dry_walls,
-                                       boxes=physics.coarse, pos=r_star,
-                                       coarse_inv=None if cache is None else cache.inv, refresh=refresh)
+        model, system, b, cache, refresh = pressure_system(physics, pairs, P, r_star, u_star, rho_star, dt, kernel,
+                                                           params.h_ratio, state.coarse)
+        free = model.free
         if cache is not None:
             cache = CoarseCache(system.coarse_inv, jnp.where(refresh, 1, cache.age + 1).astype(jnp.int32))
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         if not physics.tension:
             p = jnp.maximum(p, 0.0)
-        grad_p = pressure_gradient(pairs, p, rho_star, P.mass)
-        if physics.surface_gradient == "corrected":
-            use = (fl | system.wet) if physics.dry_walls else None
-            corrected = corrected_gradient(pairs, p, rho_star, P.mass, use) / physics.rho0
-            grad_p = jnp.where(free[:, None], corrected, grad_p)
+        grad_p = model.gradient(p)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
         stops = jnp.zeros((), jnp.int32)
@@ -334,7 +331,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         kind_new = jnp.where(gone, PAD, P.kind)
         rho_new = rho_star
         if physics.source == "continuity":  # rho0 again on the free surface, dummies and padding
-            rho_new = P.rho * (1.0 - dt * divergence(pairs, u_new, rho_star, P.mass))
+            rho_new = P.rho * (1.0 - dt * model.divergence(u_new))
             rho_new = jnp.where(free | (kind_new == DUMMY) | (kind_new == PAD), physics.rho0, rho_new)
         u_new = jnp.where(gone[:, None], 0.0, u_new)
         new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p, q.kind), P,
@@ -377,6 +374,72 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         return State(new, state.t + dt, nb if carried else None, cache), info
 
     return step
+
+
+class _SurfaceModel:
+    """Eq. (7), the divergence and the surface rows of the PPE for ``Physics.surface`` (module ``surface``).
+
+    ``"paper"``: eq. (7) and the divergence in ``rho*`` over every neighbour, p = 0 on the free surface.
+    ``"extrapolated"``: both in ``rho0`` (an adjoint pair), dry boundary particles (walls and dummies whose
+    pressure is no unknown's) left out of eq. (7), the surface particles' pressure extrapolated
+    (``extrapolation``) and multiplied in eq. (7) by ``kappa`` (``surface_factor``), which also folds their
+    source onto their donors in the PPE.
+    """
+
+    def __init__(self, physics: Physics, pairs, P: Particles, rho_star, free, kernel, h_ratio):
+        self.pairs, self.mass, self.free = pairs, P.mass, free
+        self.extrapolation, self.kappa = None, 1.0
+        if physics.surface == "paper":
+            self.rho, self.force_mass, self.surface = rho_star, P.mass, None
+            return
+        fl = P.kind == FLUID
+        solid = fl | (P.kind == WALL)
+        owner = jnp.where(solid | (P.kind == DUMMY), P.wall_of, P.capacity)
+        wet = gather(solid & ~free, owner)
+        self.rho = jnp.full_like(rho_star, physics.rho0)
+        self.force_mass = jnp.where(fl | wet, P.mass, 0.0)
+        self.surface = free & fl
+        e, e_t, z = extrapolation(pairs, P.mass, physics.rho0, self.surface, fl | wet, fl & ~free, DELTA * physics.dr,
+                                  weigh=wet, edge=EDGE * flat_gradient(kernel, h_ratio, physics.dr))
+        self.extrapolation = (e, e_t)
+        self.kappa = surface_factor(pressure_factor(kernel, h_ratio), z / flat_weight(kernel, h_ratio, physics.dr))
+
+    def gradient(self, p):
+        """``(n, 2)`` eq. (7), ``grad p / rho``."""
+        if self.surface is not None:
+            p = jnp.where(self.surface, self.kappa * p, p)
+        return pressure_gradient(self.pairs, p, self.rho, self.force_mass)
+
+    def divergence(self, vel):
+        """``(n,)`` ``div u`` (``operators.divergence``)."""
+        return divergence(self.pairs, vel, self.rho, self.mass)
+
+
+def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_star, dt: float, kernel, h_ratio,
+                    cache: CoarseCache | None = None):
+    """The PPE of one step at the predicted positions ``r*``: the free surface, the source of
+    ``Physics.source`` and ``pressure.assemble_ppe``'s system with the surface rows of ``Physics.surface``.
+
+    Returns ``(model, system, b, cache, refresh)``: the surface model (its ``gradient``, ``divergence`` and
+    ``free``), the operator and right-hand side, and the carried coarse matrix with the traced flag that says
+    whether this step recomputes it (``None`` without a ``CoarseCache``).
+    """
+    free = free_surface(pairs, r_star, rho_star, P.kind, physics.rho0, physics.beta, physics.dr, physics.surface)
+    model = _SurfaceModel(physics, pairs, P, rho_star, free, kernel, h_ratio)
+    source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
+    if physics.source != "density":
+        div_star = model.divergence(u_star)
+        if physics.source == "mixed":
+            source = div_star / dt + physics.alpha * source
+        else:  # continuity: eq. (14) on rho_c, plus alpha times the compression of rho*
+            rho_c = P.rho * (1.0 - dt * div_star)
+            source = (physics.rho0 - rho_c + physics.alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) \
+                / (physics.rho0 * dt**2)
+    refresh = None if cache is None else cache.age >= physics.coarse_every
+    system, b, _ = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, source,
+                                boxes=physics.coarse, pos=r_star, coarse_inv=None if cache is None else cache.inv,
+                                refresh=refresh, free=free, extrapolation=model.extrapolation, fold=model.kappa)
+    return model, system, b, cache, refresh
 
 
 def _stop_at_walls(walls, half, fluid, pos_old, pos, vel):

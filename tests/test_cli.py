@@ -197,12 +197,11 @@ def test_surface_option_and_the_scene_model_reach_the_summary(tmp_path, capsys):
 
     scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01)
     for name, kw in SURFACES.items():
-        physics = physics_for(scene, **kw)
-        assert (physics.surface_gradient, physics.dry_walls) == (kw["surface_gradient"], kw["dry_walls"])
+        assert physics_for(scene, **kw).surface == kw["surface"] == name
     assert main(["run", "hydrostatic", "--column", "0.1", "0.1", "--dr", "0.02", "--t-end", "0.02",
                  "--out", str(tmp_path), "--quiet"]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert (s["ppe_source"], s["surface"], s["tension"]) == ("continuity", "consistent", False)
+    assert (s["ppe_source"], s["surface"], s["tension"]) == ("continuity", "extrapolated", False)
     assert main(["run", "hydrostatic", "--column", "0.1", "0.1", "--dr", "0.02", "--t-end", "0.02",
                  "--ppe-source", "paper", "--surface", "paper", "--out", str(tmp_path), "--quiet"]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())

@@ -22,15 +22,13 @@ def test_scene_physics_are_defaults_the_caller_overrides():
     tank = hydrostatic(dr=0.02)
     assert tank.physics == HYDROSTATIC_PHYSICS
     ph = physics_for(tank)
-    assert (ph.source, ph.relaxation, ph.surface_gradient, ph.dry_walls) == ("continuity", 0.3, "corrected", True)
+    assert (ph.source, ph.relaxation, ph.surface) == ("continuity", 0.3, "extrapolated")
     ph = physics_for(tank, source="density")  # the caller's source drops the scene's relaxation
-    assert (ph.source, ph.relaxation, ph.surface_gradient) == ("density", None, "corrected")
+    assert (ph.source, ph.relaxation, ph.surface) == ("density", None, "extrapolated")
     ph = physics_for(koshizuka_oka(dr=0.008))  # the laboratory cases: the paper's method without tension
-    assert (ph.source, ph.relaxation, ph.surface_gradient, ph.dry_walls, ph.tension) == \
-        ("density", None, "symmetric", False, False)
+    assert (ph.source, ph.relaxation, ph.surface, ph.tension) == ("density", None, "paper", False)
     ph = physics_for(tank, **PAPER_METHOD)
-    assert (ph.source, ph.relaxation, ph.surface_gradient, ph.dry_walls, ph.tension) == \
-        ("density", None, "symmetric", False, True)
+    assert (ph.source, ph.relaxation, ph.surface, ph.tension) == ("density", None, "paper", True)
     with pytest.raises(ValueError, match="physics"):
         hydrostatic(dr=0.02, physics=("source", "density"))
 
@@ -144,39 +142,21 @@ def test_mixed_source_case1_is_bounded():
 
 
 def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():
-    """A NaN ``h_ratio`` makes the first step non-finite: ``SimulationError`` names it and its result keeps only the
-    initial frame. Catches a run that goes on with NaNs, a non-finite frame kept in the series, or a result that loses
-    the frames before the failure."""
+    """A viscosity of 1e300 makes the first step non-finite: ``SimulationError`` names it and its result keeps only the
+    initial frame; a NaN ``h_ratio`` is refused before the run (with no neighbour in a NaN support the fluid would fall
+    freely and stay finite). Catches a run that goes on with NaNs, a non-finite frame kept in the series, a result that
+    loses the frames before the failure, or a NaN parameter accepted."""
     from jaxsph import SimulationError
 
-    scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01, nu=0.0)
+    scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01, nu=1e-6)
+    with pytest.raises(ValueError, match="h_ratio"):
+        simulate(scene, Params(h_ratio=float("nan"), nu=1e-6), t_end=0.02, progress=False)
     with pytest.raises(SimulationError, match="non-finite") as err:
-        simulate(scene, Params(h_ratio=float("nan"), nu=0.0), t_end=0.02, progress=False)
+        simulate(scene, Params(h_ratio=1.2, nu=1e300), t_end=0.02, progress=False)
     s = err.value.result.summary()
     assert s["completed"] is False and any("non-finite" in n for n in s["notes"])
     # the first step is already non-finite: the result keeps the initial frame, and only it
     assert s["t"] == [0.0] and s["front"] == [pytest.approx(scene.n_cols[0] * scene.dr)]
-
-
-def test_hydrostatic_free_surface_away_from_walls_with_corrected_surface_gradient():
-    """With the corrected free-surface gradient and dry walls, the middle third of a wide tank stays at
-    rest for 1 s: displacement < 0.25 dr (measured 0.06 dr; with the paper's eq. (7) it is 3.9 dr) and
-    pressure within 3 % RMS of rho g (H - y) (measured 2.5 %: p = 0 on the surface particles' centres,
-    half a spacing below H, offsets the profile by rho g dr / 2 = 2.5 % of rho g H at 20 rows). Catches a corrected
-    gradient that is not first-order consistent where the support is cut (the middle then drifts as with eq. (7)) or a
-    pressure profile more than 3 % RMS off."""
-    from jaxsph import Scene
-
-    scene = Scene("hydrostatic", (0.6, 0.2), (0.6, 0.25), 0.01, released=False)
-    r = simulate(scene, t_end=1.0, dt_out=0.05, progress=False, surface_gradient="corrected", dry_walls=True)
-    P = r.state.particles
-    pos, p, kind = np.asarray(P.pos), np.asarray(P.p), np.asarray(P.kind)
-    pos0 = np.asarray(scene.particles().pos)
-    middle = (kind == FLUID) & (np.abs(pos0[:, 0] - 0.3) < 0.1)
-    disp = np.linalg.norm(pos - pos0, axis=1)[middle] / scene.dr
-    assert disp.max() < 0.25
-    exact = RHO * G * (scene.column[1] - pos0[:, 1])
-    assert np.sqrt(np.mean((p[middle] - exact[middle]) ** 2)) / (RHO * G * scene.column[1]) < 0.03
 
 
 @pytest.mark.parametrize("source", ["density", "continuity"])

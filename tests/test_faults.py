@@ -14,9 +14,9 @@ SMALL = dict(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01, nu=0.0)
 def test_nonfinite_names_quantity_step_time_and_count():
     """Catches a non-finite error that does not name the quantity, the step, the time or a plausible particle count, or
     a result that keeps a frame after the failure (or loses the initial one)."""
-    scene = dam_break(**SMALL)
+    scene = dam_break(**{**SMALL, "nu": 1e-6})  # viscous, and a viscosity that overflows the first step
     with pytest.raises(SimulationError) as err:
-        simulate(scene, Params(h_ratio=float("nan"), nu=0.0), t_end=0.02, progress=False)
+        simulate(scene, Params(h_ratio=1.2, nu=1e300), t_end=0.02, progress=False)
     msg = str(err.value)
     assert "non-finite" in msg and "step 1," in msg and "t = " in msg
     assert "particle(s)" in msg and ("position" in msg or "pressure" in msg)
@@ -106,7 +106,7 @@ def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_flui
 
     for cfl in (0.1, 0.6):
         with pytest.raises(ValueError, match=r"cfl: .* outside the allowed range \[0.15, 0.5\] for the PPE source 'density'"):
-            simulate(dam_break(**SMALL), progress=False, t_end=0.02, cfl=cfl)
+            simulate(dam_break(**SMALL), progress=False, t_end=0.02, cfl=cfl, source="density")
     lo = CFL_RANGE["continuity"][0]
     r = simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=lo, source="continuity", relaxation=0.3)
     assert r.completed
@@ -209,7 +209,7 @@ def test_energy_gain_is_the_rise_above_the_initial_energy():
     assert energy_gain(SimpleNamespace(kinetic=np.zeros(1), potential=np.ones(1))) is None
 
 
-@pytest.mark.parametrize("kw, word", [({"surface_gradient": "corected"}, "surface_gradient"),
+@pytest.mark.parametrize("kw, word", [({"surface": "extrapoalted"}, "surface"),
                                       ({"source": "densty"}, "source")])
 def test_unknown_model_options_are_named_errors(kw, word):
     """A misspelt model option is a ValueError naming it and the allowed values, before anything is compiled.

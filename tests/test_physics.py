@@ -14,6 +14,7 @@ import pytest
 
 from jaxsph import FLUID, PAD, Params, State, cruchaga, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
 from jaxsph.diagnostics import DATASETS, compare
+from jaxsph.models import EXTRAPOLATED
 from jaxsph.simulate import physics_for, rollout, setup
 
 RHO, G = 1000.0, 9.81
@@ -55,14 +56,16 @@ def test_time_step_rule_by_hand():
 
 
 def test_still_water_every_frame():
-    """A 0.2 x 0.4 m tank at rest (dr = 0.01) for 2 s, every 0.05 s frame checked: fluid within 0.25 dr
-    of its start and slower than 1e-3 sqrt(g H) in every frame, pressure within 1 % RMS of
-    ``rho g (H - y)`` from t = 0.1 s on (measured: at most 0.10 dr, 3e-4 sqrt(g H), 0.86 %). Catches a
-    wrong gravity, PPE source, Laplacian factor, pressure gradient or wall mirroring: each shifts the
-    hydrostatic balance by its error (10 % of rho g H against a 1 % bound) or sets the water moving."""
-    scene = hydrostatic(width=0.2, depth=0.4, dr=0.01)
+    """Still water through the dam-break path (``jaxsph run dam-break --column 0.2 0.4 --tank 0.2 0.45 --dr 0.01
+    --t-end 2 --ppe-source continuity --surface extrapolated``, the hydrostatic scene's model), every 0.05 s frame
+    checked: fluid within 0.1 dr of its start and slower than
+    1e-3 sqrt(g H) in every frame, pressure within 1 % RMS of ``rho g (H - y)`` from t = 0.1 s on (measured: at most
+    0.004 dr, 7e-5 sqrt(g H), 0.53 %). Catches a wrong gravity, PPE source, Laplacian factor, pressure gradient,
+    wall mirroring or surface pressure: each shifts the hydrostatic balance by its error (with ``kappa = 1`` the
+    surface rows are 3 % out of balance and the water moves 0.6 dr) or sets the water moving."""
+    scene = dam_break(column=(0.2, 0.4), tank=(0.2, 0.45), dr=0.01)
     frames = [0.05 * k for k in range(41)]
-    r = simulate(scene, t_end=2.0, dt_out=0.05, progress=False, snapshot_times=frames)
+    r = simulate(scene, t_end=2.0, dt_out=0.05, progress=False, snapshot_times=frames, **EXTRAPOLATED)
     assert len(r.snapshots) == len(frames) and r.completed
     P0 = scene.particles()
     pos0, fluid = np.asarray(P0.pos), np.asarray(P0.kind) == FLUID
@@ -71,7 +74,7 @@ def test_still_water_every_frame():
     for s in r.snapshots:
         disp = np.linalg.norm(s["pos"][fluid] - pos0[fluid], axis=1).max() / scene.dr
         speed = np.linalg.norm(s["vel"][fluid], axis=1).max() / np.sqrt(G * H)
-        assert disp < 0.25 and speed < 1e-3, (s["t"], disp, speed)
+        assert disp < 0.1 and speed < 1e-3, (s["t"], disp, speed)
         if s["t"] >= 0.1 - 1e-9:
             rms = np.sqrt(np.mean((s["p"][fluid] - exact) ** 2)) / (RHO * G * H)
             assert rms < 0.01, (s["t"], rms)

@@ -9,8 +9,9 @@ import pytest
 
 from jaxsph import Kernel, assemble_ppe, build_neighbours, dam_break, density, make_pairs, solve_ppe
 from jaxsph.operators import laplacian_weights
-from jaxsph.particles import DUMMY, FLUID
+from jaxsph.particles import DUMMY, FLUID, PAD
 from jaxsph.pressure import make_aggregates
+from jaxsph.surface import extrapolation, free_surface
 
 
 def _predicted_positions(scene, P):
@@ -23,7 +24,7 @@ def _predicted_positions(scene, P):
     return pos
 
 
-def _system(gate=False, dry_walls=False, box=None):
+def _system(gate=False, surface="paper", box=None):
     scene = dam_break(column=(0.06, 0.08), tank=(0.14, 0.1), dr=0.01,
                       gate_speed=0.5 if gate else None)
     P = scene.particles()
@@ -38,16 +39,25 @@ def _system(gate=False, dry_walls=False, box=None):
     if box is not None:  # coarse-correction boxes of ``box`` spacings over the tank (as physics_for)
         m = 3 * scene.dr
         boxes = make_aggregates((-m, -m), (scene.length + m, scene.tank[1]), box * scene.dr)
+    kw = {}
+    if surface == "extrapolated":  # the default model's surface rows (as step._SurfaceModel builds them)
+        free = free_surface(pairs, pos, rho, P.kind, 1000.0, 0.98, scene.dr, surface)
+        fl = np.asarray(P.kind) == FLUID
+        wet = np.asarray(~free)[np.asarray(P.wall_of)] & (np.asarray(P.kind) != PAD)
+        e, e_t, _ = extrapolation(pairs, P.mass, 1000.0, free & fl, jnp.asarray(fl | wet), ~free & fl, 0.5 * scene.dr)
+        kw = {"free": free, "extrapolation": (e, e_t), "fold": 1.12}
     system, b, free = assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, 1000.0, 0.98, src,
-                                   dry_walls=dry_walls, boxes=boxes, pos=pos)
+                                   boxes=boxes, pos=pos, **kw)
     return scene, P, system, b, free
 
 
-@pytest.mark.parametrize("gate, dry_walls", [(False, False), (True, False), (False, True)])
-def test_operator_symmetric_positive_definite(gate, dry_walls):
-    """Catches an asymmetric assembly (a pair weight or a dummy mirrored on one side only), a singular system,
-    free-surface or dummy rows left among the unknowns, or a ``diag`` that is not the diagonal."""
-    scene, P, system, b, free = _system(gate, dry_walls)
+@pytest.mark.parametrize("gate, surface", [(False, "paper"), (True, "paper"), (False, "extrapolated")])
+def test_operator_symmetric_positive_definite(gate, surface):
+    """``A = P^T L P`` with the paper's surface (p = 0) and with the extrapolated surface rows of ``P``.
+    Catches an asymmetric assembly (a pair weight, a dummy or a surface row mirrored on one side only), a singular
+    system, free-surface or dummy rows left among the unknowns, or a ``diag`` that is not the diagonal (with surface
+    rows: an upper bound within 15 %, the couplings between two surface rows left out)."""
+    scene, P, system, b, free = _system(gate, surface)
     n = P.capacity
     A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T  # column j = A e_j
     active = np.asarray(system.active)
@@ -61,13 +71,20 @@ def test_operator_symmetric_positive_definite(gate, dry_walls):
     assert np.all(A[np.ix_(active, ~active)] == 0)
     kinds = np.asarray(P.kind)
     assert not active[kinds == DUMMY].any()
-    np.testing.assert_allclose(np.diag(A)[active], np.asarray(system.diag)[active], rtol=1e-12)
+    diag = np.asarray(system.diag)[active]
+    if surface == "paper":
+        np.testing.assert_allclose(np.diag(A)[active], diag, rtol=1e-12)
+    else:
+        assert np.asarray(system.ext).any()  # surface rows were built
+        assert np.all(diag >= np.diag(A)[active] * (1 - 1e-12)) and np.all(diag <= 1.15 * np.diag(A)[active])
 
 
-def test_cg_solves_and_solvers_agree():
+@pytest.mark.parametrize("surface", ["paper", "extrapolated"])
+def test_cg_solves_and_solvers_agree(surface):
     """Catches a PCG that stops early or disagrees with ``jax.scipy`` CG, dummies without their wall particle's
-    pressure, a non-zero free surface, or an iteration limit hit but reported as converged."""
-    scene, P, system, b, free = _system()
+    pressure, a free surface that is not zero (paper) or not its donors' extrapolation (extrapolated), or an
+    iteration limit hit but reported as converged."""
+    scene, P, system, b, free = _system(surface=surface)
     p_pcg, info = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000, method="pcg")
     p_jax, info_j = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=2000, method="jax")
     assert bool(info.converged) and 0 < int(info.iterations) < 2000 and float(info.residual) <= 1e-10
@@ -77,19 +94,27 @@ def test_cg_solves_and_solvers_agree():
     owner = np.asarray(system.owner)
     dummies = np.asarray(P.kind) == DUMMY
     np.testing.assert_array_equal(np.asarray(p_pcg)[dummies], np.asarray(p_pcg)[owner[dummies]])
-    assert np.all(np.asarray(p_pcg)[np.asarray(free)] == 0)
+    if surface == "paper":
+        assert np.all(np.asarray(p_pcg)[np.asarray(free)] == 0)
+    else:  # each surface row is its donors' weighted pressure, with weights below 1 (zero outside the water)
+        ext, idx = np.asarray(system.ext), np.asarray(system.idx)
+        pad = np.append(np.asarray(p_pcg), 0.0)
+        surf = ext.any(axis=1)
+        assert surf.sum() > 5 and np.all(ext.sum(axis=1) < 1)
+        np.testing.assert_allclose(np.asarray(p_pcg)[surf], np.sum(ext * pad[idx], axis=1)[surf], rtol=1e-12)
+        assert np.all(np.asarray(p_pcg)[np.asarray(free) & ~surf] == 0)
     # an iteration limit that is too small is reported, not hidden
     _, short = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=3)
     assert not bool(short.converged) and int(short.iterations) == 3
 
 
-@pytest.mark.parametrize("gate, dry_walls", [(False, False), (True, True)])
-def test_coarse_correction_is_galerkin_and_spd(gate, dry_walls):
+@pytest.mark.parametrize("gate", [False, True])
+def test_coarse_correction_is_galerkin_and_spd(gate):
     """The two-level preconditioner: A_c equals Z^T A Z of the materialised operator, M^-1 is symmetric
     positive-definite on the unknowns, and CG with it converges to the Jacobi-CG solution in fewer
     iterations. Catches a coarse matrix that is not Z^T A Z, an empty box that adds a correction, or a preconditioner
     that is not SPD or does not cut the iterations."""
-    scene, P, system, b, free = _system(gate, dry_walls, box=4)
+    scene, P, system, b, free = _system(gate, box=4)
     n = P.capacity
     A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T
     active = np.asarray(system.active)

@@ -1,0 +1,158 @@
+"""The extrapolated free surface (``step.Physics.surface = "extrapolated"``, the hydrostatic scene's model).
+
+The surface of the water lies half a spacing outside the centres of its surface particles. The paper's
+condition, ``p = 0`` on those centres (eq. 17), puts it at the centres instead, and eq. (7) then gives a
+flat surface at rest only half the pressure force that holds it up. The default model moves the
+condition to the surface itself:
+
+- **Pressure of a surface particle.** ``p_s = sum_j e_sj p_j``: the pressure of the donors ``j`` (fluid
+  particles whose pressure is a PPE unknown, below the surface along its normal ``n_s``) extrapolated
+  linearly to zero at ``delta = dr / 2`` outside ``s``, ``e_sj = w_sj delta / d_j`` with
+  ``d_j = delta + (r_s - r_j) . n_s`` and kernel weights ``w_sj`` tapered by ``((d_j - delta) / delta)^2`` up to
+  ``d_j = 2 delta`` (``extrapolation``). It is a row of the PPE's prolongation ``p = P u`` (``pressure``),
+  so the PPE stays symmetric positive definite.
+- **Its force.** Eq. (7) on a surface particle sums over a support cut off by the surface; on a lattice at
+  rest it leaves the top row short of the force that balances gravity and the second row with a surplus of
+  the same size (3 % for the cubic spline at ``h = 1.2 dr``). The surface particles' pressure enters eq. (7)
+  multiplied by ``kappa`` (``pressure_factor``), computed from the kernel so that a flat lattice at rest is
+  in equilibrium, and phased out where the support below a surface particle is thinner than a flat surface's
+  (``surface_factor``: fronts, jets, drops). The PPE's source folds the surface particles' divergence onto
+  their donors with the same factor.
+- **Walls** (``free_surface``): a wall particle with fluid beside or above it is not on the free surface
+  (its pressure is an unknown), and dry wall particles (the rest) exert no pressure force on the fluid.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from .kernels import Kernel
+from .operators import Pairs, gather
+from .particles import FLUID, WALL
+
+__all__ = ["SURFACES", "DELTA", "EDGE", "free_surface", "extrapolation", "pressure_factor", "flat_weight",
+           "flat_gradient", "surface_factor"]
+
+#: the free-surface treatments (``step.Physics.surface``): the paper's (p = 0 on the surface particles,
+#: eq. 17) and the default (``p`` extrapolated to 0 half a spacing outside them)
+SURFACES = ("paper", "extrapolated")
+#: where the surface lies outside a surface particle's centre, in particle spacings
+DELTA = 0.5
+#: a free particle whose ``|sum_j V_j grad W_sj|`` is below this fraction of a flat surface's (``flat_gradient``)
+#: sits in a void inside the water, not on its surface, and keeps p = 0 (a pressure there would hold the void open)
+EDGE = 0.5
+
+
+def free_surface(pairs: Pairs, pos, rho, kind, rho0: float, beta: float, dr: float, surface: str) -> Bool[Array, " n"]:
+    """``(n,)`` the fluid and wall particles on the free surface: ``rho* < beta rho0`` (eq. 17); with
+    ``surface="extrapolated"`` a wall particle with a fluid neighbour at or above ``dr / 2`` below its height
+    is wet, whatever its density (the water line's wall particles keep a pressure)."""
+    solid = (kind == FLUID) | (kind == WALL)
+    free = solid & (rho < beta * rho0)
+    if surface == "extrapolated":
+        y = pos[:, 1]
+        beside = pairs.valid & gather(kind == FLUID, pairs.idx) & (gather(y, pairs.idx) >= y[:, None] - 0.5 * dr)
+        free = free & ~((kind == WALL) & jnp.any(beside, axis=1))
+    return free
+
+
+def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, delta: float, weigh=None,
+                  edge=None):
+    """The weights ``e_sj`` of ``p_s = sum_j e_sj p_j`` (module docstring).
+
+    Args:
+        surface: ``(n,)`` the particles ``s`` that get a row (the fluid surface particles).
+        normal_from: ``(n,)`` the particles whose kernel gradients give the normal
+            ``n_s = -sum_j V_j grad W_sj / |...|`` (fluid and wet boundary: a dry wall would tilt it).
+        donor: ``(n,)`` the particles whose pressure may be extrapolated (fluid unknowns).
+        delta: the distance of the surface outside ``s`` [m].
+        weigh: ``(n,)`` the particles counted in ``z`` (default: the donors).
+        edge: the smallest ``|sum_j V_j grad W_sj|`` [1/m] of a particle that gets a row (``EDGE``); ``None``: any.
+    Returns:
+        ``(e, e_t, z)``: ``e[s, slot]`` ``(n, k)`` the weight of neighbour ``idx[s, slot]`` in row ``s`` (zero rows
+        off the surface, and for a surface particle with no donor, which keeps p = 0); ``e_t[j, slot] =
+        e[idx[j, slot], j]``, the same weights seen from the donor (for ``P^T``); ``z`` ``(n,)`` the tapered kernel
+        weight of the ``weigh`` particles below each particle (how full its support is on the water's side).
+    """
+    vol = gather(jnp.where(normal_from, mass / rho0, 0.0), pairs.idx)
+    gc = jnp.sum(vol[..., None] * pairs.grad, axis=1)
+    some = jnp.any(gc != 0, axis=1, keepdims=True)  # (the norm's derivative at 0 is NaN: kept out of it)
+    size = jnp.where(some, jnp.linalg.norm(jnp.where(some, gc, 1.0), axis=1, keepdims=True), jnp.finfo(gc.dtype).tiny)
+    normal = -gc / size
+
+    def weights(r_sj, n_s, is_donor):
+        d = delta + jnp.sum(r_sj * n_s, axis=-1)
+        taper = jnp.clip((d - delta) / delta, 0.0, 1.0) ** 2
+        return jnp.where(is_donor, pairs.w * taper, 0.0), delta / jnp.maximum(d, delta)
+
+    w, ratio = weights(pairs.rij, normal[:, None, :], gather(donor, pairs.idx))
+    z = jnp.sum(w, axis=1)
+    has = surface & (z > 0)
+    if edge is not None:  # a particle in a void inside the water (a small, isotropic deficit) keeps p = 0
+        has = has & (size[:, 0] >= edge)
+    e = jnp.where(has[:, None], w * ratio / jnp.where(has, z, 1.0)[:, None], 0.0)
+    # from the donor j's slots: s = idx[j, slot] and r_s - r_j = -rij[j, slot]
+    w_t, ratio_t = weights(-pairs.rij, gather(normal, pairs.idx), donor[:, None])
+    has_t = gather(has, pairs.idx)
+    e_t = jnp.where(has_t, w_t * ratio_t / jnp.where(has_t, gather(z, pairs.idx), 1.0), 0.0)
+    if weigh is not None:
+        z = jnp.sum(weights(pairs.rij, normal[:, None, :], gather(weigh, pairs.idx))[0], axis=1)
+    return e, e_t, z
+
+
+def flat_weight(kernel: Kernel, h, dr: float, delta: float = DELTA):
+    """The donor weight ``sum_j w_sj`` of a surface particle of a flat lattice surface (``extrapolation``'s ``z``)."""
+    x, y = _stencil(int(np.ceil(kernel.support * 2.0)))
+    r = np.hypot(x, y)
+    taper = np.clip(-y / delta, 0.0, 1.0) ** 2
+    return jnp.sum(jnp.asarray(taper) * kernel.w(jnp.asarray(r * dr), h * dr))
+
+
+def surface_factor(kappa, fill) -> Float[Array, " n"]:
+    """``(n,)`` the factor on each surface particle's pressure in eq. (7): ``1 + (kappa - 1) fill^4``.
+
+    ``kappa`` (``pressure_factor``) holds for a flat surface over a full half-support; ``fill`` is a surface
+    particle's ``z`` over that of a flat lattice surface (``flat_weight``), clipped to [0, 1], counting fluid and
+    wet boundary particles (a wall fills the support at the water line). Where the support below is thinner, at a
+    front, a jet or a drop, the balance it was derived for does not exist and the factor goes to 1; the fourth
+    power keeps it off there (with ``fill^1`` case 1 at dr = 0.003 gains 0.7 % of its energy at the front).
+    """
+    return 1.0 + (kappa - 1.0) * jnp.clip(fill, 0.0, 1.0) ** 4
+
+
+def flat_gradient(kernel: Kernel, h, dr: float):
+    """``|sum_j V_j grad W_sj|`` of a surface particle of a flat lattice surface (``V_j = dr^2``) [1/m]."""
+    x, y = _stencil(int(np.ceil(kernel.support * 2.0)))
+    r = np.hypot(x, y)
+    below = jnp.asarray(y <= 0)
+    return jnp.sum(jnp.where(below, -kernel.dw(jnp.asarray(r * dr), h * dr) * (-y / r) * dr**2, 0.0))
+
+
+def _stencil(reach: int):
+    """Lattice offsets ``(x, y)`` [spacings] within ``reach`` of the origin, without the origin."""
+    x, y = np.meshgrid(np.arange(-reach, reach + 1), np.arange(-reach, reach + 1), indexing="ij")
+    keep = (x != 0) | (y != 0)
+    return x[keep].astype(float), y[keep].astype(float)
+
+
+def pressure_factor(kernel: Kernel, h_ratio, delta: float = DELTA) -> Float[Array, ""]:
+    """``kappa``: the factor on a surface particle's pressure in eq. (7) that balances a flat surface at rest.
+
+    On a square lattice (spacing 1, ``rho g = 1``) with the pressure ``p_j = delta - y_j`` below a surface
+    particle at the origin and ``kappa delta`` on it, eq. (7)'s vertical sum over the rows below,
+    ``sum_j (kappa delta + p_j) d_y W_0j``, is set equal to the interior's, ``sum_j -y_j d_y W_0j`` over the full
+    support (``d_y W_0j = -W'(r) y_j / r``). ``kernel`` as ``step.kernel_and_h`` gives it (a blend with its
+    weight); ``h_ratio`` may be traced. Cubic spline at ``h = 1.2 dr``: 1.122.
+    """
+    h = jnp.asarray(h_ratio)
+    reach = int(np.ceil(kernel.support * 2.0))  # scenes.H_RATIO_RANGE ends at 2
+    x, y = _stencil(reach)
+    r = np.hypot(x, y)
+    dyw = -kernel.dw(jnp.asarray(r, h.dtype), h) * y / r
+    interior = jnp.sum(-y * dyw)
+    below = y < 0
+    a = jnp.sum(jnp.where(below, dyw, 0.0))
+    b = jnp.sum(jnp.where(below, (delta - y) * dyw, 0.0))
+    return (interior - b) / (delta * a)
