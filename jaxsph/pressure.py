@@ -15,7 +15,7 @@ Boundary conditions are built in so that the operator stays symmetric positive-d
 - a dummy particle's pressure is that of its wall particle (``wall_of``), ``p = P u`` with a
   prolongation ``P``; the dummy's row of the Laplacian is folded into its wall particle's row
   (``A = P^T L P``, a Galerkin restriction), which keeps ``A`` symmetric. Dummies carry no source;
-- with the default free surface (``surface.extrapolation``) a surface particle's pressure is a row of
+- with the extrapolated free surface (``surface.extrapolation``) a surface particle's pressure is a row of
   ``P`` too, ``p_s = sum_j e_sj u_j``; its source is folded onto its donors with the factor ``fold``.
 
 Unknowns are stored in full ``(n,)`` vectors; rows that are not unknowns are an identity block
@@ -48,7 +48,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .operators import Pairs, gather, laplacian_weights
 from .particles import DUMMY, FLUID, WALL
 
-__all__ = ["PoissonSystem", "Aggregates", "make_aggregates", "coarse_aggregates", "coarse_inverse", "assemble_ppe",
+__all__ = ["PoissonSystem", "unknowns", "Aggregates", "make_aggregates", "coarse_aggregates", "coarse_inverse", "assemble_ppe",
            "solve_ppe", "pcg", "SolveInfo"]
 
 
@@ -234,6 +234,14 @@ def coarse_aggregates(system: PoissonSystem, pos, boxes: Aggregates) -> Int[Arra
     return jnp.where(system.active, c[:, 0] * boxes.shape[1] + c[:, 1], boxes.count)
 
 
+def unknowns(kind, wall_of, free) -> tuple[Bool[Array, " n"], Int[Array, " n"]]:
+    """``(active, owner)``, both ``(n,)``: the particles whose pressure is a PPE unknown (fluid and wall particles
+    off the free surface ``free``) and the particle that carries each one's pressure (itself, a dummy's wall
+    particle, ``n`` for padding)."""
+    solid = (kind == FLUID) | (kind == WALL)
+    return solid & ~free, jnp.where(solid | (kind == DUMMY), wall_of, kind.shape[0])
+
+
 def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source,
                  boxes: Aggregates | None = None, pos=None, coarse_inv=None, refresh=None, free=None,
                  extrapolation=None, fold: float = 1.0):
@@ -257,10 +265,9 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         (0 elsewhere), and the ``(n,)`` free-surface flag.
     """
     n = rho.shape[0]
-    solid = (kind == FLUID) | (kind == WALL)
-    free_surface = solid & (rho < beta * rho0) if free is None else free  # eq. (17)
-    active = solid & ~free_surface
-    owner = jnp.where(solid | (kind == DUMMY), wall_of, n)
+    if free is None:  # eq. (17)
+        free = ((kind == FLUID) | (kind == WALL)) & (rho < beta * rho0)
+    active, owner = unknowns(kind, wall_of, free)
     a = laplacian_weights(pairs, rho, mass)
     same = gather(owner, pairs.idx) == owner[:, None]
     a_sum = jnp.sum(a, axis=1)
@@ -286,7 +293,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         # a preconditioner changes how CG reaches the solution, not the solution: no derivative needed
         # (and none carried from step to step in ``State.coarse``)
         system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, lax.stop_gradient(inv), e, e_t)
-    return system, b, free_surface
+    return system, b, free
 
 
 class SolveInfo(eqx.Module):

@@ -35,6 +35,16 @@ PAPER_COUNTS = {
 H_RATIO_RANGE = (1.0, 2.0)
 
 
+def check_parameters(h_ratio, nu) -> None:
+    """``ValueError`` naming ``h_ratio`` outside ``H_RATIO_RANGE`` or ``nu`` [m^2/s] that is not a finite number
+    >= 0 (a NaN fails both)."""
+    lo, hi = H_RATIO_RANGE
+    if isinstance(h_ratio, bool) or not (isinstance(h_ratio, (int, float)) and lo <= h_ratio <= hi):
+        raise ValueError(f"h_ratio: {h_ratio} outside the supported range [{lo}, {hi}]")
+    if isinstance(nu, bool) or not (isinstance(nu, (int, float)) and math.isfinite(nu) and nu >= 0):
+        raise ValueError(f"nu: must be >= 0 m^2/s, got {nu!r}")
+
+
 def _check_positive(name, value):
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise ValueError(f"{name}: must be a positive number, got {value!r}")
@@ -92,15 +102,11 @@ class Scene:
             raise ValueError(f"dr: {self.dr} m is too large for the {self.column[0]} x {self.column[1]} m column; "
                              f"allowed range (0, {min(self.column) / 4:g}] (four particles across its smaller side)")
         Kernel(self.kernel)  # ValueError naming the allowed kernels (or blends 'a+b')
-        lo, hi = H_RATIO_RANGE
-        if not (lo <= self.h_ratio <= hi):
-            raise ValueError(f"h_ratio: {self.h_ratio} outside the supported range [{lo}, {hi}]")
+        check_parameters(self.h_ratio, self.nu)
         if self.gate_speed is not None and not (math.isfinite(self.gate_speed) and self.gate_speed > 0):
             raise ValueError(f"gate_speed: must be > 0 m/s (or no gate), got {self.gate_speed!r}")
         if self.gate_speed is not None and self.column[0] > self.tank[0] - 4 * self.dr:
             raise ValueError("gate_speed: a gate needs the column narrower than the tank by 4 dr")
-        if not (isinstance(self.nu, (int, float)) and math.isfinite(self.nu) and self.nu >= 0):
-            raise ValueError(f"nu: must be >= 0 m^2/s, got {self.nu!r}")
         _check_positive("t_end", self.t_end)
         if not all(isinstance(kv, tuple) and len(kv) == 2 and isinstance(kv[0], str) for kv in self.physics):
             raise ValueError(f"physics: expected ((name, value), ...) pairs of Physics options, got {self.physics!r}")

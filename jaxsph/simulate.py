@@ -28,7 +28,7 @@ from .neighbours import Grid
 from .particles import FLUID, PAD
 from .pressure import make_aggregates
 from .probes import check_probes, probe_pressure
-from .scenes import H_RATIO_RANGE, Scene
+from .scenes import Scene, check_parameters
 from .step import (Params, Physics, State, kernel_and_h, make_step, n_substeps, time_step, with_coarse,
                    with_neighbours)
 
@@ -458,22 +458,11 @@ def _check_request(scene, params, t_end, dt_out, cfl, check_cfl, probes, dtype, 
         raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")
     points = check_probes(tuple(scene.probes) + tuple(probes), scene)
     params = params or Params(scene.h_ratio, scene.nu)
-    _check_params(params)
+    check_parameters(float(params.h_ratio), float(params.nu))  # a NaN would run on: no neighbour in its support
     if dtype is not None:  # every traced value in the run's precision (no silent promotion to float64)
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl)
     return _Plan(t_end, physics, params, n_frames, n_sub, dt, points, estimate(scene, n_frames * n_sub, dt))
-
-
-def _check_params(params: Params) -> None:
-    """``ValueError`` naming ``h_ratio`` or ``nu`` when it is outside its range (a NaN included: with no neighbour
-    in a NaN support the fluid would fall freely without a non-finite value to stop it)."""
-    lo, hi = H_RATIO_RANGE
-    h, nu = float(params.h_ratio), float(params.nu)
-    if not lo <= h <= hi:
-        raise ValueError(f"h_ratio: {h} outside the supported range [{lo}, {hi}]")
-    if not (math.isfinite(nu) and nu >= 0):
-        raise ValueError(f"nu: {nu} m^2/s outside the allowed range [0, inf)")
 
 
 @dataclasses.dataclass

@@ -32,8 +32,8 @@ from jaxtyping import Array, Bool, Float, Int
 from .kernels import Kernel
 from .neighbours import Grid, Neighbours, build_neighbours
 from .operators import density, divergence, gather, make_pairs, pressure_gradient, viscous_acceleration
-from .particles import DUMMY, FLUID, PAD, WALL, Particles
-from .pressure import Aggregates, assemble_ppe, solve_ppe
+from .particles import DUMMY, FLUID, PAD, Particles
+from .pressure import Aggregates, assemble_ppe, solve_ppe, unknowns
 from .surface import (DELTA, EDGE, SURFACES, extrapolation, flat_gradient, flat_weight, free_surface, pressure_factor,
                       surface_factor)
 
@@ -308,8 +308,9 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         nb = build_neighbours(r_star, mask, radius, grid)
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
-        model, system, b, cache, refresh = pressure_system(physics, pairs, P, r_star, u_star, rho_star, dt, kernel,
-                                                           params.h_ratio, state.coarse)
+        cache = state.coarse
+        model, system, b, refresh = pressure_system(physics, pairs, P, r_star, u_star, rho_star, dt, kernel,
+                                                    params.h_ratio, cache)
         free = model.free
         if cache is not None:
             cache = CoarseCache(system.coarse_inv, jnp.where(refresh, 1, cache.age + 1).astype(jnp.int32))
@@ -393,9 +394,7 @@ class _SurfaceModel:
             self.rho, self.force_mass, self.surface = rho_star, P.mass, None
             return
         fl = P.kind == FLUID
-        solid = fl | (P.kind == WALL)
-        owner = jnp.where(solid | (P.kind == DUMMY), P.wall_of, P.capacity)
-        wet = gather(solid & ~free, owner)
+        wet = gather(*unknowns(P.kind, P.wall_of, free))  # PoissonSystem.wet, before the system exists
         self.rho = jnp.full_like(rho_star, physics.rho0)
         self.force_mass = jnp.where(fl | wet, P.mass, 0.0)
         self.surface = free & fl
@@ -420,9 +419,9 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
     """The PPE of one step at the predicted positions ``r*``: the free surface, the source of
     ``Physics.source`` and ``pressure.assemble_ppe``'s system with the surface rows of ``Physics.surface``.
 
-    Returns ``(model, system, b, cache, refresh)``: the surface model (its ``gradient``, ``divergence`` and
-    ``free``), the operator and right-hand side, and the carried coarse matrix with the traced flag that says
-    whether this step recomputes it (``None`` without a ``CoarseCache``).
+    Returns ``(model, system, b, refresh)``: the surface model (its ``gradient``, ``divergence`` and ``free``),
+    the operator and right-hand side, and the traced flag that says whether this step recomputes the carried
+    coarse matrix ``cache`` (``None`` without a ``CoarseCache``).
     """
     free = free_surface(pairs, r_star, rho_star, P.kind, physics.rho0, physics.beta, physics.dr, physics.surface)
     model = _SurfaceModel(physics, pairs, P, rho_star, free, kernel, h_ratio)
@@ -439,7 +438,7 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
     system, b, _ = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, source,
                                 boxes=physics.coarse, pos=r_star, coarse_inv=None if cache is None else cache.inv,
                                 refresh=refresh, free=free, extrapolation=model.extrapolation, fold=model.kappa)
-    return model, system, b, cache, refresh
+    return model, system, b, refresh
 
 
 def _stop_at_walls(walls, half, fluid, pos_old, pos, vel):

@@ -104,7 +104,7 @@ def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, 
 
 def flat_weight(kernel: Kernel, h, dr: float, delta: float = DELTA):
     """The donor weight ``sum_j w_sj`` of a surface particle of a flat lattice surface (``extrapolation``'s ``z``)."""
-    x, y = _stencil(int(np.ceil(kernel.support * 2.0)))
+    x, y = _stencil(kernel)
     r = np.hypot(x, y)
     taper = np.clip(-y / delta, 0.0, 1.0) ** 2
     return jnp.sum(jnp.asarray(taper) * kernel.w(jnp.asarray(r * dr), h * dr))
@@ -124,14 +124,16 @@ def surface_factor(kappa, fill) -> Float[Array, " n"]:
 
 def flat_gradient(kernel: Kernel, h, dr: float):
     """``|sum_j V_j grad W_sj|`` of a surface particle of a flat lattice surface (``V_j = dr^2``) [1/m]."""
-    x, y = _stencil(int(np.ceil(kernel.support * 2.0)))
+    x, y = _stencil(kernel)
     r = np.hypot(x, y)
     below = jnp.asarray(y <= 0)
     return jnp.sum(jnp.where(below, -kernel.dw(jnp.asarray(r * dr), h * dr) * (-y / r) * dr**2, 0.0))
 
 
-def _stencil(reach: int):
-    """Lattice offsets ``(x, y)`` [spacings] within ``reach`` of the origin, without the origin."""
+def _stencil(kernel: Kernel):
+    """Lattice offsets ``(x, y)`` [spacings] around the origin, without it, as far as the kernel reaches at the
+    largest ``h_ratio`` (``scenes.H_RATIO_RANGE`` ends at 2)."""
+    reach = int(np.ceil(kernel.support * 2.0))
     x, y = np.meshgrid(np.arange(-reach, reach + 1), np.arange(-reach, reach + 1), indexing="ij")
     keep = (x != 0) | (y != 0)
     return x[keep].astype(float), y[keep].astype(float)
@@ -147,8 +149,7 @@ def pressure_factor(kernel: Kernel, h_ratio, delta: float = DELTA) -> Float[Arra
     weight); ``h_ratio`` may be traced. Cubic spline at ``h = 1.2 dr``: 1.122.
     """
     h = jnp.asarray(h_ratio)
-    reach = int(np.ceil(kernel.support * 2.0))  # scenes.H_RATIO_RANGE ends at 2
-    x, y = _stencil(reach)
+    x, y = _stencil(kernel)
     r = np.hypot(x, y)
     dyw = -kernel.dw(jnp.asarray(r, h.dtype), h) * y / r
     interior = jnp.sum(-y * dyw)
