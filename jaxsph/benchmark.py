@@ -157,7 +157,7 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
         pairs = make_pairs(pos, nb, physics.kernel, h)
         rho = density(pairs, P.mass)
         _, system, b, _ = pressure_system(physics, pairs, P, pos, u_star, rho, dt, physics.kernel,
-                                          params.h_ratio, held)
+                                          params.h_ratio, held, grid.surface_rows(P.capacity))
         return system, b, None
 
     def refresh(system, pos):

@@ -25,6 +25,9 @@ class Grid(eqx.Module):
     """A fixed cell grid (all fields static: a change recompiles).
 
     Cells are ``cell`` wide; cell ``(ix, iy)`` covers ``origin + [ix, ix+1) * cell`` x ``[iy, iy+1) * cell``.
+    The capacities of a run's fixed-size buffers live here, so that an overflow grows them all in one place:
+    ``cell_capacity`` particles per cell, ``max_neighbours`` per particle and ``surface_share``, the share of the
+    particles that may be rows of the extrapolated free surface (``surface_rows``).
     """
 
     origin: tuple[float, float] = eqx.field(static=True)
@@ -32,13 +35,18 @@ class Grid(eqx.Module):
     shape: tuple[int, int] = eqx.field(static=True)
     cell_capacity: int = eqx.field(static=True)
     max_neighbours: int = eqx.field(static=True)
+    surface_share: float = eqx.field(static=True, default=0.2)
 
     @property
     def n_cells(self) -> int:
         """The number of cells of the grid."""
         return self.shape[0] * self.shape[1]
 
-    def grown(self, cells: bool, neighbours: bool) -> "Grid":
+    def surface_rows(self, n: int) -> int:
+        """The number of surface rows (``surface.SurfaceRows``) for ``n`` particles: ``surface_share`` of them."""
+        return max(1, min(n, math.ceil(self.surface_share * n)))
+
+    def grown(self, cells: bool, neighbours: bool, surface: bool = False) -> "Grid":
         """The same grid with the overflowed capacities enlarged by half."""
         return Grid(
             self.origin,
@@ -46,6 +54,7 @@ class Grid(eqx.Module):
             self.shape,
             self.cell_capacity + (max(2, self.cell_capacity // 2) if cells else 0),
             self.max_neighbours + (max(4, self.max_neighbours // 2) if neighbours else 0),
+            min(1.0, self.surface_share * 1.5) if surface else self.surface_share,
         )
 
 

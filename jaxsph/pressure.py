@@ -47,6 +47,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .operators import Pairs, gather, laplacian_weights
 from .particles import DUMMY, FLUID, WALL
+from .surface import SurfaceRows
 
 __all__ = ["PoissonSystem", "unknowns", "Aggregates", "make_aggregates", "coarse_aggregates", "coarse_inverse", "assemble_ppe",
            "solve_ppe", "pcg", "SolveInfo"]
@@ -66,8 +67,7 @@ class PoissonSystem(eqx.Module):
         a_sum: ``(n,)`` row sums ``sum_j a_ij``.
         agg: ``(n,)`` aggregate of each unknown (``n_c`` elsewhere), or None (Jacobi only).
         coarse_inv: ``(n_c, n_c)`` ``A_c^-1`` of the coarse correction, or None.
-        ext, ext_t: ``(n, k)`` the surface rows of ``P`` (``surface.extrapolation``: ``e`` at the surface
-            particles' slots, ``e_t`` the same weights at the donors' slots), or None (p = 0 on the surface).
+        ext: the surface rows of ``P`` (``surface.SurfaceRows``), or None (p = 0 on the surface).
     """
 
     idx: Int[Array, "n k"]
@@ -79,8 +79,7 @@ class PoissonSystem(eqx.Module):
     a_sum: Float[Array, " n"]
     agg: Int[Array, " n"] | None = None
     coarse_inv: Float[Array, "c c"] | None = None
-    ext: Float[Array, "n k"] | None = None
-    ext_t: Float[Array, "n k"] | None = None
+    ext: SurfaceRows | None = None
 
     @property
     def wet(self) -> Bool[Array, " n"]:
@@ -92,7 +91,7 @@ class PoissonSystem(eqx.Module):
         extrapolated ``sum_j e_sj u_j``)."""
         own = jnp.where(self.active, u, 0.0)
         if self.ext is not None:
-            own = own + jnp.sum(self.ext * gather(own, self.idx), axis=1)
+            own = self.ext.apply(own)
         return gather(own, self.owner)
 
     def laplacian(self, p: Float[Array, " n"]) -> Float[Array, " n"]:
@@ -107,9 +106,7 @@ class PoissonSystem(eqx.Module):
     def fold_t(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
         """``P^T q``: ``fold``, then each surface row's entry added to its donors with its weights."""
         q = self.fold(q)
-        if self.ext is None:
-            return q
-        return q + jnp.sum(self.ext_t * gather(q, self.idx), axis=1)
+        return q if self.ext is None else self.ext.transpose(q)
 
     def matvec(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
         """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather
@@ -225,7 +222,7 @@ def coarse_inverse(system: PoissonSystem, pos, boxes: Aggregates):
 def _coarse_weights(system: PoissonSystem) -> Float[Array, " n"]:
     """``(n,)`` each particle's weight in ``P Z`` on its unknown's box: 1 where its pressure is an unknown's,
     ``sum_j e_sj`` on a surface row (its donors are taken to share its box), 0 elsewhere."""
-    return system.wet.astype(system.a.dtype) + jnp.sum(system.ext, axis=1)
+    return system.wet.astype(system.a.dtype) + system.ext.per_particle(jnp.sum(system.ext.e, axis=1))
 
 
 def coarse_aggregates(system: PoissonSystem, pos, boxes: Aggregates) -> Int[Array, " n"]:
@@ -253,8 +250,8 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
             ``s_i = (rho0 - rho*_i) / (rho0 dt^2)``.
         free: ``(n,)`` the free-surface particles (default: eq. 17, ``rho* < beta rho0``; see
             ``surface.free_surface``).
-        extrapolation: ``(e, e_t)`` of ``surface.extrapolation``: the surface rows of ``P``; their source
-            is folded onto the donors multiplied by ``fold`` (``b_j += fold sum_s e_sj b_s``).
+        extrapolation: the surface rows of ``P`` (``surface.extrapolation``); their source is folded onto the
+            donors multiplied by ``fold`` (``(n,)`` or a scalar: ``b_j += sum_s fold_s e_sj b_s``).
         boxes, pos: the aggregates of the coarse correction and the ``(n, 2)`` positions ``r*``
             (``boxes=None``: Jacobi preconditioning only).
         coarse_inv, refresh: a ``(n_c, n_c)`` ``A_c^-1`` from an earlier step, reused unless the traced
@@ -274,16 +271,16 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     row = a_sum - jnp.sum(jnp.where(same, a, 0.0), axis=1)
     diag = jax.ops.segment_sum(row, owner, num_segments=n + 1)[:n]
     b = -mass * source
-    e = e_t = None
-    if extrapolation is not None:
-        e, e_t = extrapolation
+    ext = extrapolation
+    if ext is not None:
         # the surface rows' part of diag(P^T L P), without the couplings between two surface rows
-        diag = diag + jnp.sum(e_t * (e_t * gather(a_sum, pairs.idx) - 2.0 * a), axis=1)
-        b = b + jnp.sum(e_t * gather(fold * b, pairs.idx), axis=1)
+        e = ext.e
+        diag = diag + ext.scatter(e * (e * gather(a_sum, ext.rows)[:, None] - 2.0 * gather(a, ext.rows)))
+        b = b + ext.scatter(e * gather(jnp.broadcast_to(fold, b.shape) * b, ext.rows)[:, None])
     diag = jnp.where(active, diag, 1.0)
     b = jnp.where(active, b, 0.0)
     cols = jnp.where(pairs.valid, gather(_unknown_of(active, owner), pairs.idx), n)
-    system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, ext=e, ext_t=e_t)
+    system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, ext=ext)
     if boxes is not None:
         if coarse_inv is None:
             agg, inv = coarse_inverse(system, pos, boxes)
@@ -292,7 +289,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
             inv = lax.cond(refresh, lambda: coarse_inverse(system, pos, boxes)[1], lambda: coarse_inv)
         # a preconditioner changes how CG reaches the solution, not the solution: no derivative needed
         # (and none carried from step to step in ``State.coarse``)
-        system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, lax.stop_gradient(inv), e, e_t)
+        system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, agg, lax.stop_gradient(inv), ext)
     return system, b, free
 
 

@@ -554,12 +554,14 @@ def _run_frames(scene, plan: _Plan, state: State, grid: Grid, snap_frames, hits,
                              "has blown up")
                 break
             # grow only the capacity that was exceeded: each one widens every (n, k) array after it
-            run.grid = run.grid.grown(bool(info.cell_overflow.any()), bool(info.neighbour_overflow.any()))
+            run.grid = run.grid.grown(bool(info.cell_overflow.any()), bool(info.neighbour_overflow.any()),
+                                      bool(info.surface_overflow.any()))
             if carry_neighbours:
                 run.state = with_neighbours(run.state, physics, run.grid, params)
             regrows += 1
             run.notes.append(f"capacity exceeded near t = {t:.4f} s: re-allocated to cell_capacity="
-                             f"{run.grid.cell_capacity}, max_neighbours={run.grid.max_neighbours}; frame re-run")
+                             f"{run.grid.cell_capacity}, max_neighbours={run.grid.max_neighbours}, surface_share="
+                             f"{run.grid.surface_share:.3g}; frame re-run")
             frame = compiled(run.grid)
             continue
         run.error = _frame_fault(info, done, n_sub, t, dt, physics, strict)

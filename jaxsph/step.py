@@ -197,7 +197,8 @@ class StepInfo(eqx.Module):
         nonfinite: NaN/Inf in the new state;  nonfinite_what: bits 1 position, 2 velocity, 4 pressure.
         n_nonfinite: particles with a non-finite value.
         density_error_abs: ``max |rho* - rho0| / rho0`` over fluid particles off the free surface.
-        cell_overflow, neighbour_overflow: which capacity ``overflow`` refers to.
+        cell_overflow, neighbour_overflow, surface_overflow: which capacity ``overflow`` refers to (the last:
+            more surface particles than ``Grid.surface_rows``).
         wall_stops: fluid particles stopped at a wall face in this step (``Physics.walls``).
     """
 
@@ -218,6 +219,7 @@ class StepInfo(eqx.Module):
     density_error_abs: Float[Array, ""]
     cell_overflow: Bool[Array, ""]
     neighbour_overflow: Bool[Array, ""]
+    surface_overflow: Bool[Array, ""]
     wall_stops: Int[Array, ""]
 
 
@@ -310,7 +312,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         rho_star = density(pairs, P.mass)
         cache = state.coarse
         model, system, b, refresh = pressure_system(physics, pairs, P, r_star, u_star, rho_star, dt, kernel,
-                                                    params.h_ratio, cache)
+                                                    params.h_ratio, cache, grid.surface_rows(P.capacity))
         free = model.free
         if cache is not None:
             cache = CoarseCache(system.coarse_inv, jnp.where(refresh, 1, cache.age + 1).astype(jnp.int32))
@@ -344,6 +346,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         bad_p = ~jnp.isfinite(p)
         bad = bad_pos | bad_vel | bad_p
         cell_ovf, nb_ovf, outside = nb.cell_overflow, nb.neighbour_overflow, nb.outside
+        surface_ovf = jnp.zeros((), bool) if system.ext is None else system.ext.overflow
         if physics.viscous:  # a carried list's flags were reported before; OR-ing them again is free
             cell_ovf, nb_ovf = cell_ovf | nb_t.cell_overflow, nb_ovf | nb_t.neighbour_overflow
             outside = outside | nb_t.outside
@@ -355,7 +358,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             density_error=jnp.max(derr),
             density_error_mean=jnp.sum(jnp.abs(derr)) / jnp.maximum(jnp.sum(system.active & fl), 1),
             n_free_surface=jnp.sum(free & fl).astype(jnp.int32),
-            overflow=cell_ovf | nb_ovf,
+            overflow=cell_ovf | nb_ovf | surface_ovf,
             outside=outside,
             removed=jnp.sum(gone).astype(jnp.int32),
             radius_too_large=nb.radius_too_large,
@@ -365,6 +368,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             density_error_abs=jnp.max(jnp.abs(derr)),
             cell_overflow=cell_ovf,
             neighbour_overflow=nb_ovf,
+            surface_overflow=surface_ovf,
             wall_stops=stops,
         )
         if carried:  # the particles removed in this step leave the list with them
@@ -387,7 +391,7 @@ class _SurfaceModel:
     source onto their donors in the PPE.
     """
 
-    def __init__(self, physics: Physics, pairs, P: Particles, rho_star, free, kernel, h_ratio):
+    def __init__(self, physics: Physics, pairs, P: Particles, rho_star, free, kernel, h_ratio, rows: int):
         self.pairs, self.mass, self.free = pairs, P.mass, free
         self.extrapolation, self.kappa = None, 1.0
         if physics.surface == "paper":
@@ -398,10 +402,11 @@ class _SurfaceModel:
         self.rho = jnp.full_like(rho_star, physics.rho0)
         self.force_mass = jnp.where(fl | wet, P.mass, 0.0)
         self.surface = free & fl
-        e, e_t, z = extrapolation(pairs, P.mass, physics.rho0, self.surface, fl | wet, fl & ~free, DELTA * physics.dr,
-                                  weigh=wet, edge=EDGE * flat_gradient(kernel, h_ratio, physics.dr))
-        self.extrapolation = (e, e_t)
-        self.kappa = surface_factor(pressure_factor(kernel, h_ratio), z / flat_weight(kernel, h_ratio, physics.dr))
+        ext = extrapolation(pairs, P.mass, physics.rho0, self.surface, fl | wet, fl & ~free, DELTA * physics.dr, rows,
+                            weigh=wet, edge=EDGE * flat_gradient(kernel, h_ratio, physics.dr))
+        self.extrapolation = ext
+        kappa = surface_factor(pressure_factor(kernel, h_ratio), ext.z / flat_weight(kernel, h_ratio, physics.dr))
+        self.kappa = ext.per_particle(kappa, 1.0)
 
     def gradient(self, p):
         """``(n, 2)`` eq. (7), ``grad p / rho``."""
@@ -415,16 +420,17 @@ class _SurfaceModel:
 
 
 def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_star, dt: float, kernel, h_ratio,
-                    cache: CoarseCache | None = None):
+                    cache: CoarseCache | None = None, rows: int | None = None):
     """The PPE of one step at the predicted positions ``r*``: the free surface, the source of
     ``Physics.source`` and ``pressure.assemble_ppe``'s system with the surface rows of ``Physics.surface``.
 
     Returns ``(model, system, b, refresh)``: the surface model (its ``gradient``, ``divergence`` and ``free``),
     the operator and right-hand side, and the traced flag that says whether this step recomputes the carried
-    coarse matrix ``cache`` (``None`` without a ``CoarseCache``).
+    coarse matrix ``cache`` (``None`` without a ``CoarseCache``). ``rows``: the capacity of the extrapolated
+    surface's rows (``Grid.surface_rows``; default: one per particle).
     """
     free = free_surface(pairs, r_star, rho_star, P.kind, physics.rho0, physics.beta, physics.dr, physics.surface)
-    model = _SurfaceModel(physics, pairs, P, rho_star, free, kernel, h_ratio)
+    model = _SurfaceModel(physics, pairs, P, rho_star, free, kernel, h_ratio, P.capacity if rows is None else rows)
     source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
     if physics.source != "density":
         div_star = model.divergence(u_star)

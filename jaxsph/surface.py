@@ -24,15 +24,17 @@ condition to the surface itself:
 
 from __future__ import annotations
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .operators import Pairs, gather
 from .particles import FLUID, WALL
 
-__all__ = ["SURFACES", "DELTA", "EDGE", "free_surface", "extrapolation", "pressure_factor", "flat_weight",
+__all__ = ["SURFACES", "DELTA", "EDGE", "SurfaceRows", "free_surface", "extrapolation", "pressure_factor", "flat_weight",
            "flat_gradient", "surface_factor"]
 
 #: the free-surface treatments (``step.Physics.surface``): the paper's (p = 0 on the surface particles,
@@ -58,9 +60,48 @@ def free_surface(pairs: Pairs, pos, rho, kind, rho0: float, beta: float, dr: flo
     return free
 
 
-def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, delta: float, weigh=None,
-                  edge=None):
-    """The weights ``e_sj`` of ``p_s = sum_j e_sj p_j`` (module docstring).
+class SurfaceRows(eqx.Module):
+    """The surface rows of the PPE's prolongation, ``p_s = sum_j e_sj u_j``, stored for the surface particles only.
+
+    Attributes:
+        rows: ``(S,)`` the particle of each row (``n`` for an unused row); ``S`` is the static capacity.
+        cols: ``(S, k)`` the neighbour in each slot of the row's particle (``n`` for an empty slot).
+        e: ``(S, k)`` the weights (zero on empty slots and on rows without donors, which keep p = 0).
+        z: ``(S,)`` the tapered kernel weight of the ``weigh`` particles below each row's particle.
+        overflow: more surface particles than rows (``S``); the rows beyond it are missing.
+        n: the number of particles (static).
+    """
+
+    rows: Int[Array, " S"]
+    cols: Int[Array, "S k"]
+    e: Float[Array, "S k"]
+    z: Float[Array, " S"]
+    overflow: Bool[Array, ""]
+    n: int = eqx.field(static=True)
+
+    def apply(self, own: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``own`` with each row's particle set to ``sum_j e_sj own_j`` (its entry in ``own`` must be 0)."""
+        return own.at[self.rows].add(jnp.sum(self.e * gather(own, self.cols), axis=1), mode="drop")
+
+    def transpose(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``q`` plus each row's entry spread over its donors, ``q_j + sum_s e_sj q_s``."""
+        return q + self.scatter(self.e * gather(q, self.rows)[:, None])
+
+    def scatter(self, v: Float[Array, "S k"]) -> Float[Array, " n"]:
+        """``(n,)`` per-slot values ``v`` summed onto the slots' particles."""
+        n = self.n
+        return jax.ops.segment_sum(v.ravel(), self.cols.ravel(), num_segments=n + 1)[:n]
+
+    def per_particle(self, v: Float[Array, " S"], fill=0.0) -> Float[Array, " n"]:
+        """``(n,)`` the row values ``v`` at their particles, ``fill`` elsewhere."""
+        return jnp.full((self.n,), fill, v.dtype).at[self.rows].set(v, mode="drop")
+
+
+
+def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, delta: float, capacity: int,
+                  weigh=None, edge=None) -> SurfaceRows:
+    """The weights ``e_sj`` of ``p_s = sum_j e_sj p_j`` (module docstring), for the first ``capacity`` particles of
+    ``surface``.
 
     Args:
         surface: ``(n,)`` the particles ``s`` that get a row (the fluid surface particles).
@@ -68,38 +109,32 @@ def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, 
             ``n_s = -sum_j V_j grad W_sj / |...|`` (fluid and wet boundary: a dry wall would tilt it).
         donor: ``(n,)`` the particles whose pressure may be extrapolated (fluid unknowns).
         delta: the distance of the surface outside ``s`` [m].
+        capacity: ``S``, the number of rows (static); more surface particles set ``overflow``.
         weigh: ``(n,)`` the particles counted in ``z`` (default: the donors).
         edge: the smallest ``|sum_j V_j grad W_sj|`` [1/m] of a particle that gets a row (``EDGE``); ``None``: any.
-    Returns:
-        ``(e, e_t, z)``: ``e[s, slot]`` ``(n, k)`` the weight of neighbour ``idx[s, slot]`` in row ``s`` (zero rows
-        off the surface, and for a surface particle with no donor, which keeps p = 0); ``e_t[j, slot] =
-        e[idx[j, slot], j]``, the same weights seen from the donor (for ``P^T``); ``z`` ``(n,)`` the tapered kernel
-        weight of the ``weigh`` particles below each particle (how full its support is on the water's side).
     """
-    vol = gather(jnp.where(normal_from, mass / rho0, 0.0), pairs.idx)
-    gc = jnp.sum(vol[..., None] * pairs.grad, axis=1)
+    n = surface.shape[0]
+    rows = jnp.nonzero(surface, size=capacity, fill_value=n)[0]
+    used = rows < n
+    cols = jnp.where(used[:, None], gather(pairs.idx, rows), n)
+    rij, grad, w_pair = gather(pairs.rij, rows), gather(pairs.grad, rows), gather(pairs.w, rows)
+    vol = gather(jnp.where(normal_from, mass / rho0, 0.0), cols)
+    gc = jnp.sum(vol[..., None] * grad, axis=1)
     some = jnp.any(gc != 0, axis=1, keepdims=True)  # (the norm's derivative at 0 is NaN: kept out of it)
     size = jnp.where(some, jnp.linalg.norm(jnp.where(some, gc, 1.0), axis=1, keepdims=True), jnp.finfo(gc.dtype).tiny)
     normal = -gc / size
+    d = delta + jnp.sum(rij * normal[:, None, :], axis=-1)
+    taper = w_pair * jnp.clip((d - delta) / delta, 0.0, 1.0) ** 2
 
-    def weights(r_sj, n_s, is_donor):
-        d = delta + jnp.sum(r_sj * n_s, axis=-1)
-        taper = jnp.clip((d - delta) / delta, 0.0, 1.0) ** 2
-        return jnp.where(is_donor, pairs.w * taper, 0.0), delta / jnp.maximum(d, delta)
-
-    w, ratio = weights(pairs.rij, normal[:, None, :], gather(donor, pairs.idx))
+    w = jnp.where(gather(donor, cols), taper, 0.0)
     z = jnp.sum(w, axis=1)
-    has = surface & (z > 0)
+    has = used & (z > 0)
     if edge is not None:  # a particle in a void inside the water (a small, isotropic deficit) keeps p = 0
         has = has & (size[:, 0] >= edge)
-    e = jnp.where(has[:, None], w * ratio / jnp.where(has, z, 1.0)[:, None], 0.0)
-    # from the donor j's slots: s = idx[j, slot] and r_s - r_j = -rij[j, slot]
-    w_t, ratio_t = weights(-pairs.rij, gather(normal, pairs.idx), donor[:, None])
-    has_t = gather(has, pairs.idx)
-    e_t = jnp.where(has_t, w_t * ratio_t / jnp.where(has_t, gather(z, pairs.idx), 1.0), 0.0)
+    e = jnp.where(has[:, None], w * delta / jnp.maximum(d, delta) / jnp.where(has, z, 1.0)[:, None], 0.0)
     if weigh is not None:
-        z = jnp.sum(weights(pairs.rij, normal[:, None, :], gather(weigh, pairs.idx))[0], axis=1)
-    return e, e_t, z
+        z = jnp.sum(jnp.where(gather(weigh, cols), taper, 0.0), axis=1)
+    return SurfaceRows(rows, cols, e, z, jnp.sum(surface) > capacity, n)
 
 
 def flat_weight(kernel: Kernel, h, dr: float, delta: float = DELTA):

@@ -44,8 +44,9 @@ def _system(gate=False, surface="paper", box=None):
         free = free_surface(pairs, pos, rho, P.kind, 1000.0, 0.98, scene.dr, surface)
         fl = np.asarray(P.kind) == FLUID
         wet = np.asarray(~free)[np.asarray(P.wall_of)] & (np.asarray(P.kind) != PAD)
-        e, e_t, _ = extrapolation(pairs, P.mass, 1000.0, free & fl, jnp.asarray(fl | wet), ~free & fl, 0.5 * scene.dr)
-        kw = {"free": free, "extrapolation": (e, e_t), "fold": 1.12}
+        ext = extrapolation(pairs, P.mass, 1000.0, free & fl, jnp.asarray(fl | wet), ~free & fl, 0.5 * scene.dr,
+                            P.capacity)
+        kw = {"free": free, "extrapolation": ext, "fold": 1.12}
     system, b, free = assemble_ppe(pairs, rho, P.mass, P.kind, P.wall_of, 1000.0, 0.98, src,
                                    boxes=boxes, pos=pos, **kw)
     return scene, P, system, b, free
@@ -75,7 +76,7 @@ def test_operator_symmetric_positive_definite(gate, surface):
     if surface == "paper":
         np.testing.assert_allclose(np.diag(A)[active], diag, rtol=1e-12)
     else:
-        assert np.asarray(system.ext).any()  # surface rows were built
+        assert np.asarray(system.ext.e).any()  # surface rows were built
         assert np.all(diag >= np.diag(A)[active] * (1 - 1e-12)) and np.all(diag <= 1.15 * np.diag(A)[active])
 
 
@@ -97,11 +98,13 @@ def test_cg_solves_and_solvers_agree(surface):
     if surface == "paper":
         assert np.all(np.asarray(p_pcg)[np.asarray(free)] == 0)
     else:  # each surface row is its donors' weighted pressure, with weights below 1 (zero outside the water)
-        ext, idx = np.asarray(system.ext), np.asarray(system.idx)
+        e, cols, rows = (np.asarray(v) for v in (system.ext.e, system.ext.cols, system.ext.rows))
         pad = np.append(np.asarray(p_pcg), 0.0)
-        surf = ext.any(axis=1)
-        assert surf.sum() > 5 and np.all(ext.sum(axis=1) < 1)
-        np.testing.assert_allclose(np.asarray(p_pcg)[surf], np.sum(ext * pad[idx], axis=1)[surf], rtol=1e-12)
+        has = e.any(axis=1)
+        assert has.sum() > 5 and np.all(e.sum(axis=1) < 1)
+        np.testing.assert_allclose(np.asarray(p_pcg)[rows[has]], np.sum(e * pad[cols], axis=1)[has], rtol=1e-12)
+        surf = np.zeros(P.capacity, bool)
+        surf[rows[has]] = True
         assert np.all(np.asarray(p_pcg)[np.asarray(free) & ~surf] == 0)
     # an iteration limit that is too small is reported, not hidden
     _, short = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-10, maxiter=3)

@@ -85,27 +85,28 @@ def test_kappa_is_differentiable_in_h():
 
 def test_extrapolation_is_exact_for_the_hydrostatic_pressure():
     """On the top row the weights give the hydrostatic pressure at the row, ``rho g DR / 2``, from the pressure
-    below it (exact for a pressure linear along the normal); rows below have none. Catches a wrong normal, distance
-    or normalisation, or donors above the surface."""
+    below it (exact for a pressure linear along the normal); rows below keep their own. Catches a wrong normal,
+    distance or normalisation, donors above the surface, or a transpose that is not the rows' adjoint."""
     k, pairs, mass, pos, rows, middle = _lattice()
     rho = density(pairs, mass)
     kind = jnp.full(len(pos), FLUID)
     free = free_surface(pairs, pos, rho, kind, RHO, 0.98, DR, "extrapolated")
     assert np.all(np.asarray(free)[middle & (rows == 0)]) and not np.any(np.asarray(free)[middle & (rows > 0) & (rows < 6)])
     fl = jnp.ones(len(pos), bool)
-    e, e_t, _ = extrapolation(pairs, mass, RHO, free, fl, ~free, DELTA * DR)
+    ext = extrapolation(pairs, mass, RHO, free, fl, ~free, DELTA * DR, len(pos))
     y = np.asarray(pos[:, 1])
     p = RHO * G * (y.max() + DELTA * DR - y)
-    ps = np.sum(np.asarray(e) * np.append(p, 0.0)[np.asarray(pairs.idx)], axis=1)
+    ps = np.asarray(ext.apply(jnp.where(free, 0.0, jnp.asarray(p))))
     top = middle & (rows == 0)
     np.testing.assert_allclose(ps[top], RHO * G * DELTA * DR, rtol=1e-9)
-    assert np.all(ps[middle & (rows > 0) & (rows < 6)] == 0)  # (its sides and bottom are surfaces too)
-    # e_t holds the same weights from the donors' side: sum_s e_sj x_s = (E^T x)_j for a random x
-    x = np.random.default_rng(0).normal(size=len(pos))
-    lhs = np.sum(np.asarray(e_t) * np.append(x, 0.0)[np.asarray(pairs.idx)], axis=1)
-    rhs = np.zeros(len(pos) + 1)  # the last entry collects the empty slots
-    np.add.at(rhs, np.asarray(pairs.idx).ravel(), (np.asarray(e) * x[:, None]).ravel())
-    np.testing.assert_allclose(lhs, rhs[:-1], atol=1e-12)
+    np.testing.assert_array_equal(ps[middle & (rows > 0) & (rows < 6)], p[middle & (rows > 0) & (rows < 6)])
+    # the transpose is the adjoint of the rows: <E u, q> = <u, E^T q> for random u (0 on the rows) and q
+    rng = np.random.default_rng(0)
+    u = jnp.where(free, 0.0, jnp.asarray(rng.normal(size=len(pos))))
+    q = jnp.asarray(rng.normal(size=len(pos)))
+    lhs = float(jnp.vdot(ext.apply(u) - u, q))
+    rhs = float(jnp.vdot(u, ext.transpose(q) - q))
+    assert abs(lhs) > 1.0 and lhs == pytest.approx(rhs, rel=1e-12)
 
 
 def test_water_line_walls_are_wet():
