@@ -9,7 +9,7 @@ from .diagnostics import DATASETS as DATASETS, compare as compare, errors as err
 from .diagnostics import front as front, height_at as height_at, load_csv as load_csv
 from .frames import write_frames as write_frames, write_movie as write_movie
 from .kernels import KERNELS as KERNELS, Kernel as Kernel, get_kernel as get_kernel
-from .models import EXTRAPOLATED as EXTRAPOLATED, PAPER_METHOD as PAPER_METHOD
+from .models import PAPER_METHOD as PAPER_METHOD, PAPER_SOURCE_AND_SURFACE as PAPER_SOURCE_AND_SURFACE
 from .neighbours import Grid as Grid, Neighbours as Neighbours, build_neighbours as build_neighbours
 from .neighbours import make_grid as make_grid
 from .operators import density as density, make_pairs as make_pairs

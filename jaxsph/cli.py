@@ -67,13 +67,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
                    help="PPE right-hand side: paper (eq. (14) on the summation density); mixed (velocity "
                         "divergence + 0.05 of the density source); continuity (eq. (14) on the density integrated "
-                        "by continuity, plus 0.3 of the summation density's compression). Default: the scene's "
-                        "(paper; continuity for hydrostatic)")
+                        "by continuity, plus 0.3 of the summation density's compression). Default: continuity")
     r.add_argument("--surface", choices=tuple(SURFACES), default=None,
                    help="free surface: paper (p = 0 on the surface particles, eq. 17); extrapolated (the surface "
                         "particles' pressure extrapolated to zero half a spacing outside them, so that water at "
                         "rest stays at rest and the pressure does no work on a divergence-free flow). Default: "
-                        "the scene's (paper; extrapolated for hydrostatic)")
+                        "extrapolated")
     r.add_argument("--tension", dest="tension", action="store_true", default=None,
                    help="keep the PPE's negative pressures (the paper's method; they can pull particles "
                         "together and kick them apart at fine spacings). Default: negative pressures are set "

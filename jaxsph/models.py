@@ -1,18 +1,19 @@
 """Named models: the ``step.Physics`` options behind each name that the command line, the scenes and the
 studies use, and the naming of a ``Physics`` by them.
 
-- The defaults (``step.Physics()``): the paper's source and free surface, negative pressures set to 0.
+- The defaults (``step.Physics()``), every scene's model: the continuity source (relaxation 0.3) with the
+  extrapolated free surface (module ``surface``), negative pressures set to 0.
 - ``PAPER_METHOD``: the method of the paper (the summation-density source of eq. 14, p = 0 on the surface
   particles, the pressure keeps its tension); ``reproduce`` runs it.
-- ``EXTRAPOLATED``: the continuity source (relaxation 0.3) with the extrapolated free surface (module
-  ``surface``), which holds a tank of water at rest; the hydrostatic scene runs it.
+- ``PAPER_SOURCE_AND_SURFACE``: the paper's source and free surface without its tension, the model the studies
+  compare the defaults with.
 - ``PPE_SOURCES`` (``--ppe-source``) and ``SURFACES`` (``--surface``): the choices of the PPE source and of
   the free surface (``step.Physics.source``, ``relaxation``, ``surface``).
 """
 
 from __future__ import annotations
 
-__all__ = ["PAPER_METHOD", "EXTRAPOLATED", "PPE_SOURCES", "SURFACES", "describe"]
+__all__ = ["PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES", "SURFACES", "describe"]
 
 PAPER_METHOD = {"tension": True, "source": "density", "surface": "paper"}
 #: ``--ppe-source`` name -> the ``Physics`` options it sets
@@ -26,7 +27,7 @@ SURFACES = {
     "paper": {"surface": "paper"},
     "extrapolated": {"surface": "extrapolated"},
 }
-EXTRAPOLATED = {**PPE_SOURCES["continuity"], **SURFACES["extrapolated"]}
+PAPER_SOURCE_AND_SURFACE = {**PPE_SOURCES["paper"], **SURFACES["paper"]}
 
 
 def _named(table: dict, physics, keys) -> str:

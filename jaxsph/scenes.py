@@ -19,7 +19,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kernels import Kernel
-from .models import EXTRAPOLATED
 from .neighbours import Grid, make_grid
 from .particles import DUMMY, FLUID, PAD, WALL, Particles
 
@@ -283,22 +282,16 @@ def cruchaga(dr=0.008, **kw) -> Scene:
     return Scene("cruchaga", (0.114, 0.114), (0.42, 0.44), dr, **kw)
 
 
-#: the hydrostatic tank's model (``Scene.physics``): ``models.EXTRAPOLATED``, the continuity source with the
-#: extrapolated free surface
-HYDROSTATIC_PHYSICS = tuple(EXTRAPOLATED.items())
-
-
 def hydrostatic(width=0.2, depth=0.4, dr=0.01, **kw) -> Scene:
     """A tank of water at rest, filled wall to wall (``width`` x ``depth`` [m], walls ``1.25 depth`` high).
 
-    It runs ``HYDROSTATIC_PHYSICS``. The defaults and the paper's method (``simulate(...,
-    **models.PAPER_METHOD)``) cannot hold it: eq. (7) with p = 0 on the surface particles leaves them about half
-    the pressure force that balances gravity, and the paper's source reads the truncated ``rho*`` below the
-    surface as an expansion growing like 1/dt^2 (docs/decisions.md). ``physics=()`` runs the defaults.
+    It runs the defaults, like every scene. The paper's method (``simulate(..., **models.PAPER_METHOD)``) cannot
+    hold it: eq. (7) with p = 0 on the surface particles leaves them about half the pressure force that balances
+    gravity, and the paper's source reads the truncated ``rho*`` below the surface as an expansion growing like
+    1/dt^2 (docs/decisions.md).
     """
     kw.setdefault("t_end", 1.0)
     kw.setdefault("released", False)
-    kw.setdefault("physics", HYDROSTATIC_PHYSICS)
     return Scene("hydrostatic", (width, depth), (width, 1.25 * depth), dr, **kw)
 
 

@@ -9,10 +9,10 @@ One step, eqs. (11)-(16) of the paper:
 4. corrector ``u_{t+1} = u* - (grad p / rho) dt`` (eqs. 13, 15, gradient by eq. 7);
 5. positions ``r_{t+1} = r_t + (u_{t+1} + u_t) dt / 2`` (eq. 16).
 
-The paper's free surface (``Physics.surface = "paper"``, the default) sets p = 0 on the surface particles and
-divides by ``rho*``. The extrapolated one (``"extrapolated"``, module ``surface``) takes the surface particles'
+The default free surface (``Physics.surface = "extrapolated"``, module ``surface``) takes the surface particles'
 pressure from the PPE's unknowns (zero half a spacing outside them) and writes eq. (7) and the divergence with
-``rho0``, which makes them an adjoint pair: the pressure does no work on a divergence-free flow.
+``rho0``, which makes them an adjoint pair: the pressure does no work on a divergence-free flow. The paper's
+(``"paper"``) sets p = 0 on the surface particles and divides by ``rho*``.
 
 Walls and dummies keep their velocity; a moving wall (a gate) is advanced by it. What a scene does not
 need is not traced: no viscosity means no viscous term (and no neighbour search at ``r_t``), no gate
@@ -65,17 +65,16 @@ class Physics(eqx.Module):
             only. ``simulate.physics_for`` lays boxes of ``COARSE_BOX`` spacings over the tank.
         coarse_every: integer >= 1: with ``State.coarse``, ``A_c^-1`` is recomputed every ``coarse_every``
             steps and reused in between. A stale ``A_c`` is still SPD: it changes the CG count, not ``p``.
-        surface: the free-surface treatment, one of ``SURFACES``. ``"paper"`` (default): p = 0 on the surface
-            particles (eq. 17), eq. (7) in ``rho*``. ``"extrapolated"`` (module ``surface``; the hydrostatic
-            scene's): the surface particles' pressure extrapolated to zero half a spacing outside them, its factor
-            ``kappa`` in eq. (7), wet walls at the water line, no force from dry walls, eq. (7) and the divergence
-            in ``rho0``.
-        source: the PPE right-hand side, one of ``SOURCES``. ``"density"`` (eq. 14, default):
-            ``(rho0 - rho*) / (rho0 dt^2)``, which reads a truncated support as expansion and is stiff at small dt
-            (docs/decisions.md); ``"continuity"``: ``(rho0 - rho_c (1 - dt div u*) + alpha min(rho0 - rho*, 0)) /
-            (rho0 dt^2)``, with ``rho_c`` (``Particles.rho``, ``rho0`` on the free surface) integrated by
-            ``d rho / dt = -rho div u``; ``"mixed"`` (Asai et al. 2012): ``div u* / dt + alpha (rho0 - rho*) /
-            (rho0 dt^2)``.
+        surface: the free-surface treatment, one of ``SURFACES``. ``"extrapolated"`` (default, module
+            ``surface``): the surface particles' pressure extrapolated to zero half a spacing outside them, its
+            factor ``kappa`` in eq. (7), wet walls at the water line, no force from dry walls, eq. (7) and the
+            divergence in ``rho0``. ``"paper"``: p = 0 on the surface particles (eq. 17), eq. (7) in ``rho*``.
+        source: the PPE right-hand side, one of ``SOURCES``. ``"continuity"`` (default):
+            ``(rho0 - rho_c (1 - dt div u*) + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, with ``rho_c``
+            (``Particles.rho``, ``rho0`` on the free surface) integrated by ``d rho / dt = -rho div u``;
+            ``"density"`` (the paper's eq. 14): ``(rho0 - rho*) / (rho0 dt^2)``, which reads a truncated support as
+            expansion and is stiff at small dt (docs/decisions.md); ``"mixed"`` (Asai et al. 2012):
+            ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``.
         relaxation: ``alpha`` in [0, 1] of the ``"mixed"`` (required) and ``"continuity"`` sources; ``None``:
             ``RELAXATION`` for ``"continuity"``; must be ``None`` for ``"density"``.
         tension: ``False`` (default): ``p <- max(p, 0)`` after the solve (as in MPS, Koshizuka & Oka), before the
@@ -99,8 +98,8 @@ class Physics(eqx.Module):
     solver: str = eqx.field(static=True, default="pcg")
     coarse: Aggregates | None = eqx.field(static=True, default=None)
     coarse_every: int = eqx.field(static=True, default=1)
-    surface: str = eqx.field(static=True, default="paper")
-    source: str = eqx.field(static=True, default="density")
+    surface: str = eqx.field(static=True, default="extrapolated")
+    source: str = eqx.field(static=True, default="continuity")
     relaxation: float | None = eqx.field(static=True, default=None)
     tension: bool = eqx.field(static=True, default=False)
     walls: tuple[float, float, float, float] | None = eqx.field(

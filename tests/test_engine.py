@@ -16,17 +16,17 @@ RHO, G = 1000.0, 9.81
 def test_scene_physics_are_defaults_the_caller_overrides():
     """``physics_for``: the scene's ``physics`` options are defaults, the caller's keywords win, and a caller's
     ``source`` drops the scene's relaxation. Catches scene options ignored or overriding the caller, a relaxation
-    carried into another source, a changed ``PAPER_METHOD`` or a malformed ``physics`` accepted."""
-    from jaxsph.scenes import HYDROSTATIC_PHYSICS
-
+    carried into another source, a changed ``PAPER_METHOD``, a scene with a model of its own, or a malformed
+    ``physics`` accepted."""
     tank = hydrostatic(dr=0.02)
-    assert tank.physics == HYDROSTATIC_PHYSICS
+    assert tank.physics == () == koshizuka_oka(dr=0.008).physics  # every scene runs the defaults
     ph = physics_for(tank)
-    assert (ph.source, ph.relaxation, ph.surface) == ("continuity", 0.3, "extrapolated")
-    ph = physics_for(tank, source="density")  # the caller's source drops the scene's relaxation
+    assert (ph.source, ph.alpha, ph.surface, ph.tension) == ("continuity", 0.3, "extrapolated", False)
+    mixed = dam_break(dr=0.02, physics=(("source", "mixed"), ("relaxation", 0.05)))
+    ph = physics_for(mixed)
+    assert (ph.source, ph.relaxation) == ("mixed", 0.05)
+    ph = physics_for(mixed, source="density")  # the caller's source drops the scene's relaxation
     assert (ph.source, ph.relaxation, ph.surface) == ("density", None, "extrapolated")
-    ph = physics_for(koshizuka_oka(dr=0.008))  # the laboratory cases: the paper's method without tension
-    assert (ph.source, ph.relaxation, ph.surface, ph.tension) == ("density", None, "paper", False)
     ph = physics_for(tank, **PAPER_METHOD)
     assert (ph.source, ph.relaxation, ph.surface, ph.tension) == ("density", None, "paper", True)
     with pytest.raises(ValueError, match="physics"):
@@ -264,12 +264,15 @@ def test_no_tension_clamps_the_solved_pressure_and_nothing_else():
     particle moves differently)."""
     from jaxsph.simulate import setup
 
-    scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0, physics=())  # the dam breaks' model
+    from jaxsph.models import PAPER_SOURCE_AND_SURFACE
+
+    scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0)
     _, _, dt = setup(scene, 1.0, 0.05)
     P, params = scene.particles(), Params(1.2, 0.0)
     out = {}
     for tension in (True, False):
-        step = jax.jit(make_step(physics_for(scene, tension=tension), scene.grid(1.0), dt))
+        physics = physics_for(scene, tension=tension, **PAPER_SOURCE_AND_SURFACE)
+        step = jax.jit(make_step(physics, scene.grid(1.0), dt))
         out[tension] = step(State(P, jnp.zeros(())), params)[0].particles
     p, q = np.asarray(out[True].p), np.asarray(out[False].p)
     assert p.min() < -0.5 * RHO * G * scene.dr  # the artefact is there to be clamped

@@ -34,9 +34,10 @@ def test_frames_and_movie_of_case_1(tmp_path):
         assert mesh.points.shape == (int(live.sum()), 3) and np.all(mesh.points[:, 2] == 0)
         kind, free = mesh.point_data["kind"], mesh.point_data["free_surface"].astype(bool)
         assert np.array_equal(kind, state["kind"][live])
-        # a column at rest has its top row on the free surface and its interior off it
+        # a column at rest has its top row on the free surface and its interior off it; after the impact (the
+        # last frame) the thin layers leave more than half of the fluid on it
         fluid = kind == FLUID
-        assert 0 < free[fluid].sum() < 0.5 * fluid.sum() and not free[kind == WALL].all()
+        assert 0 < free[fluid].sum() < (0.5 if k == 0 else 1.0) * fluid.sum() and not free[kind == WALL].all()
     last = meshio.read(frames[-1][1])
     assert np.allclose(last.points[:, :2], state["pos"][live], atol=1e-12)
     assert np.allclose(last.point_data["velocity"][:, :2], state["vel"][live], atol=1e-12)

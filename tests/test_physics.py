@@ -14,7 +14,6 @@ import pytest
 
 from jaxsph import FLUID, PAD, Params, State, cruchaga, dam_break, hydrostatic, koshizuka_oka, make_step, simulate
 from jaxsph.diagnostics import DATASETS, compare
-from jaxsph.models import EXTRAPOLATED
 from jaxsph.simulate import physics_for, rollout, setup
 
 RHO, G = 1000.0, 9.81
@@ -57,15 +56,14 @@ def test_time_step_rule_by_hand():
 
 def test_still_water_every_frame():
     """Still water through the dam-break path (``jaxsph run dam-break --column 0.2 0.4 --tank 0.2 0.45 --dr 0.01
-    --t-end 2 --ppe-source continuity --surface extrapolated``, the hydrostatic scene's model), every 0.05 s frame
-    checked: fluid within 0.1 dr of its start and slower than
+    --t-end 2``, the defaults), every 0.05 s frame checked: fluid within 0.1 dr of its start and slower than
     1e-3 sqrt(g H) in every frame, pressure within 1 % RMS of ``rho g (H - y)`` from t = 0.1 s on (measured: at most
     0.004 dr, 7e-5 sqrt(g H), 0.53 %). Catches a wrong gravity, PPE source, Laplacian factor, pressure gradient,
     wall mirroring or surface pressure: each shifts the hydrostatic balance by its error (with ``kappa = 1`` the
     surface rows are 3 % out of balance and the water moves 0.6 dr) or sets the water moving."""
     scene = dam_break(column=(0.2, 0.4), tank=(0.2, 0.45), dr=0.01)
     frames = [0.05 * k for k in range(41)]
-    r = simulate(scene, t_end=2.0, dt_out=0.05, progress=False, snapshot_times=frames, **EXTRAPOLATED)
+    r = simulate(scene, t_end=2.0, dt_out=0.05, progress=False, snapshot_times=frames)
     assert len(r.snapshots) == len(frames) and r.completed
     P0 = scene.particles()
     pos0, fluid = np.asarray(P0.pos), np.asarray(P0.kind) == FLUID
@@ -92,17 +90,18 @@ def case1():
 
 def test_case1_front_against_the_stored_reference(case1):
     """Case 1 at dr = 0.008 to t = 0.3 s follows the front this engine computed when the reference was
-    stored (``tests/data/case1_front_dr0.008.csv``): within 1e-5 m (0.1 % of dr) up to t = 0.25 s and
-    2e-4 m after the impact on the right wall at t ~ 0.26 s. Changing the CG tolerance from 1e-5 to
-    1e-7 moves it by 5e-7 m before the impact and 5e-5 m after it, so these bounds pass round-off and
-    fail any change to the dynamics (a 20 % weaker pressure gradient moves the front by centimetres).
-    Regenerate the file (``python tests/data/make_reference.py``) only with a deliberate model change."""
+    stored (``tests/data/case1_front_dr0.008.csv``): within 1e-5 m (0.1 % of dr) up to t = 0.2 s and
+    5e-3 m after it, when the front nears the right wall (impact at t ~ 0.26 s). Changing the CG tolerance from
+    1e-5 to 1e-7 moves it by at most 2e-8 m up to t = 0.2 s, 4e-5 m at 0.24 s and 1.7e-3 m at 0.3 s, so these
+    bounds pass round-off and fail any change to the dynamics (a 20 % weaker pressure gradient moves the front by
+    centimetres). Regenerate the file (``python tests/data/make_reference.py``) only with a deliberate model
+    change."""
     scene, r = case1
     t_ref, x_ref = np.loadtxt(REFERENCE, delimiter=",", comments="#", unpack=True)
     np.testing.assert_allclose(r.t, t_ref, rtol=0, atol=1e-12)
-    before = t_ref <= 0.25 + 1e-9
+    before = t_ref <= 0.2 + 1e-9
     np.testing.assert_allclose(r.front[before], x_ref[before], rtol=0, atol=1e-5)
-    np.testing.assert_allclose(r.front[~before], x_ref[~before], rtol=0, atol=2e-4)
+    np.testing.assert_allclose(r.front[~before], x_ref[~before], rtol=0, atol=5e-3)
 
 
 def test_case1_front_against_koshizuka_oka(case1):
