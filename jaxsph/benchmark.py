@@ -208,13 +208,14 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     return out
 
 
-#: the parts of a benchmark run (``--only``)
-PARTS = ("runs", "largest-step", "breakdown", "levers", "scaling")
-#: the largest Courant number ``simulate`` accepts for the paper's PPE source
-LARGEST_CFL = CFL_RANGE["density"][1]
+#: the parts of a benchmark run (``--only``); ``models`` times case 1 at dr = 0.003 with the defaults and with the
+#: paper's source and surface (``models.PAPER_SOURCE_AND_SURFACE``) in the same call
+PARTS = ("runs", "models", "largest-step", "breakdown", "levers", "scaling")
+#: the largest Courant number ``simulate`` accepts for the default PPE source
+LARGEST_CFL = CFL_RANGE["continuity"][1]
 #: case 1 at dr = 0.003 is also timed at these Courant numbers (``largest-step``): a larger step inside
 #: the enforced range, and the limit itself
-LARGER_CFLS = (0.35, LARGEST_CFL)
+LARGER_CFLS = (0.3, LARGEST_CFL)
 
 LEVERS = (
     ("default (two-level PCG, tol 1e-5, cfl 0.2, no tension, float64, 24 steps per frame, coarse matrix every "
@@ -222,8 +223,10 @@ LEVERS = (
     ("Jacobi-only PCG", {"coarse": None}),
     ("CG tol 1e-6", {"tol": 1e-6}),
     ("CG tol 1e-4", {"tol": 1e-4}),
-    ("cfl 0.35 (larger step)", {"cfl": 0.35}),
-    ("cfl 0.5 (the largest the code allows)", {"cfl": 0.5}),
+    ("the paper's source and surface (models.PAPER_SOURCE_AND_SURFACE)", {"source": "density", "surface": "paper"}),
+    ("cfl 0.35 (the largest the default source allows)", {"cfl": 0.35}),
+    ("the paper's source and surface at cfl 0.5 (the largest that source allows)",
+     {"cfl": 0.5, "source": "density", "surface": "paper"}),
     ("the paper's pressure with tension", {"tension": True}),
     ("float32", {"dtype": "float32"}),
     ("one step per compiled call (host round trip every step)", {"dt_out": "dt"}),
@@ -356,18 +359,20 @@ def _markdown(res: dict) -> str:
            f"backend {m['backend']} ({', '.join(m['devices'])}); XLA_FLAGS `{m['xla_flags']}`. "
            f"Wall time of the last call {res['wall_s']:.0f} s (parts: {', '.join(res.get('parts_run', []))}).\n"]
     titles = [("runs", f"Runs to the standard end times (default cfl {CFL_DEFAULT})")]
+    titles += [("runs_models", "Case 1 with the defaults and with the paper's source and surface "
+                                "(models.PAPER_SOURCE_AND_SURFACE), same call")]
     titles += [(f"runs_cfl_{cfl:g}", f"Case 1 at cfl {cfl:g}" + (" (the largest the code allows)" if cfl == LARGEST_CFL
                                                                  else "")) for cfl in LARGER_CFLS]
     for key, title in titles:
         if not res.get(key):
             continue
         out.append(f"\n## {title} (median of {res['repeats']})\n")
-        out.append("| case | dr | particles | steps | run s | compile s | ms/step | particle-steps/s | CG median/max "
+        out.append("| case | model | dr | particles | steps | run s | compile s | ms/step | particle-steps/s | CG median/max "
                    "| max mean \\|drho\\|/rho0 % | max local compression % | E gain % of PE0 | front MRE % | removed / "
                    "over walls / wall stops |")
-        out.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        out.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in res[key]:
-            out.append(f"| {r['scene']} | {r['dr']:g} | {r['particles']} | {r['steps']} | {r['runtime_s']:.1f} | "
+            out.append(f"| {r['scene']} | {r.get('model', 'default')} | {r['dr']:g} | {r['particles']} | {r['steps']} | {r['runtime_s']:.1f} | "
                        f"{r['compile_s']:.1f} | {r['ms_per_step']:.1f} | {r['particle_steps_per_s']:.3g} | "
                        f"{r['cg_median']:.0f}/{r['cg_max']} | {100 * r['density_error_mean_max']:.2f} | "
                        f"{100 * r['density_error_max']:.1f} | "
@@ -460,6 +465,15 @@ def run_from_args(args) -> int:
             res["runs"] = runs_table(spacings=(0.02,), repeats=args.repeats, t_end=0.05)
         else:
             res["runs"] = runs_table(repeats=args.repeats)
+    if "models" in parts:
+        from .models import PAPER_SOURCE_AND_SURFACE
+
+        print("[benchmark] case 1 with the defaults and with the paper's source and surface", flush=True)
+        res["runs_models"] = []
+        for kw in ({}, PAPER_SOURCE_AND_SURFACE):
+            rows = runs_table(cases=("koshizuka-oka",), spacings=(0.02,) if args.quick else (0.003,),
+                              repeats=args.repeats, t_end=0.05 if args.quick else None, **kw)
+            res["runs_models"] += [{**r, "model": "paper's source and surface" if kw else "default"} for r in rows]
     if "largest-step" in parts:
         res.pop("runs_largest_step", None)  # a single-CFL table in an old benchmark.json is replaced
         for cfl in LARGER_CFLS:

@@ -114,7 +114,8 @@ def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, ch
     r = simulate(scene, t_end=t_end, dt_out=dt_out, cfl=cfl, grid=grid, progress=False, snapshot_times=[],
                  tol=tol, **physics_kw)
     g = r.grid
-    grid = type(g)(g.origin, g.cell, g.shape, int(g.cell_capacity * 1.3) + 2, int(g.max_neighbours * 1.3) + 4)
+    grid = type(g)(g.origin, g.cell, g.shape, int(g.cell_capacity * 1.3) + 2, int(g.max_neighbours * 1.3) + 4,
+                   min(1.0, g.surface_share * 1.3))
     physics = physics_for(scene, tol=tol, **physics_kw)
     t = tuple(float(v) for v in np.arange(n_frames + 1) * n_sub * dt)
     return FrontModel(t, dt, n_sub, scene, physics, grid, scene.counts()["total"], checkpoint)

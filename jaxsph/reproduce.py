@@ -436,18 +436,21 @@ def _figures(sweep: Sweep, runs, refs, kern, out) -> list[str]:
     return made
 
 
-def _extrapolated_section(out) -> list[str]:
-    """The REPORT's section on the extrapolated free surface (``models.EXTRAPOLATED``), with the numbers of
-    ``model.json`` when ``experiments/model.py`` has written it next to the report."""
-    lines = ["## The extrapolated free surface", "",
+def _default_model_section(out) -> list[str]:
+    """The REPORT's section on the package's default model beside the paper's source and surface, with the numbers
+    of ``model.json`` when ``experiments/model.py`` has written it next to the report."""
+    lines = ["## The default model beside the paper's", "",
              "The paper's method cannot hold a tank of water at rest: p = 0 on the surface particles' centres leaves a "
-             "flat surface half the force that holds it up. `models.EXTRAPOLATED` (the hydrostatic scene's model, "
-             "`--ppe-source continuity --surface extrapolated`; docs/method.md) extrapolates the surface particles' "
-             "pressure to zero half a spacing outside them (`p_s = sum_j e_sj p_j`, rows of the PPE's prolongation), "
-             "writes eq. (7) and the divergence with `rho0` (an adjoint pair), multiplies the surface pressure in "
-             "eq. (7) by a factor from the kernel that balances the top rows at rest (1.122, phased out where the "
-             "water below is thin), keeps a pressure on the water line's wall particles and none on dry walls, and "
-             "takes the PPE source from the continuity density.", ""]
+             "flat surface half the force that holds it up. The package's default model (every scene's; "
+             "docs/method.md) extrapolates the surface particles' pressure to zero half a spacing outside them "
+             "(`p_s = sum_j e_sj p_j`, rows of the PPE's prolongation, so the PPE stays SPD), writes eq. (7) and the "
+             "divergence with `rho0` (an adjoint pair: the pressure does no work on a divergence-free flow), "
+             "multiplies the surface pressure in eq. (7) by a factor from the kernel that balances the top rows at "
+             "rest (1.122, phased out where the water below is thin), keeps a pressure on the water line's wall "
+             "particles and none on dry walls, and takes the PPE source from the continuity density, which a cut-off "
+             "support below the surface does not read as expansion. Negative pressures are set to 0. "
+             "`paper-no-tension` below is `models.PAPER_SOURCE_AND_SURFACE`: the paper's source and surface with "
+             "negative pressures set to 0.", ""]
     path = os.path.join(out, "model.json")
     if not os.path.exists(path):
         return lines + ["(`python experiments/model.py` writes its measurements to `model.json`/`model.md`.)", ""]
@@ -465,6 +468,11 @@ def _extrapolated_section(out) -> list[str]:
         mre = r["front_mre"].get(main[r["case"]])
         lines.append(f"| {r['case']} | {r['dr']:g} | {r['model']} | {mre:.2f} | {r['energy_gain_pct']:.4f} | "
                      f"{r['wall_stops']} | {r['run_s']:.1f} |")
+    lines.append("")
+    for name, sc in model.get("self", {}).items():
+        lines.append(f"- Self-convergence of the case-1 front, {name}, against dr = {sc['reference_dr']:g}: "
+                     + ", ".join(f"{d}: {e:.2f} %" for d, e in sc["mre_pct"].items())
+                     + (f" MRE; fitted order {sc['fitted_order']:.2f}." if sc["fitted_order"] else " MRE."))
     return lines + [""]
 
 
@@ -479,7 +487,7 @@ def write_report(sweep: Sweep, tables: dict, figures: list[str], runs, refs, ker
              "Run time excludes compilation (given separately). Numbers in parentheses are the paper's. "
              "Every run uses the paper's method (`models.PAPER_METHOD`: the pressure keeps its tension; "
              "the package's default sets negative pressures to 0, see docs/method.md).", ""]
-    lines += _extrapolated_section(out)
+    lines += _default_model_section(out)
     lines += ["## Reading", ""]
     for case in CASES:
         beat = num["beat"][case]

@@ -12,7 +12,8 @@ A tank at rest must also stay at rest (displacement and velocity bounds of its o
 counts the particle-steps in which the wall guard (``step.Physics.walls``) stopped fluid at a wall face
 (shown next to "stable": the guard keeps such a run bounded, but the pressure alone did not). Rows named
 "probe: ..." run what the defaults avoid, to show why: time steps that ``simulate`` rejects (with its
-range check off), the paper's pressure with tension, and the paper's method in a tank at rest.
+range check off), the paper's pressure with tension, and the paper's method and its source and surface
+(``models.PAPER_SOURCE_AND_SURFACE``) at rest and at small time steps.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .models import PAPER_METHOD, PPE_SOURCES, SURFACES
+from .models import PAPER_METHOD, PAPER_SOURCE_AND_SURFACE, PPE_SOURCES, SURFACES
 
 __all__ = ["Case", "CASES", "QUICK_CASES", "energy_gain", "run_case", "run_suite", "main"]
 
@@ -45,8 +46,8 @@ class Case:
     what: str = ""
 
 
-#: the continuity-density PPE source (``--ppe-source continuity``)
-CONTINUITY = PPE_SOURCES["continuity"]
+#: the paper's source and free surface without its tension (``models.PAPER_SOURCE_AND_SURFACE``)
+PAPER_SS = PAPER_SOURCE_AND_SURFACE
 
 
 def _cases(quick: bool) -> list[Case]:
@@ -55,24 +56,23 @@ def _cases(quick: bool) -> list[Case]:
     tank = {"width": 0.2, "depth": 0.2 if quick else 0.4, "dr": 0.02 if quick else 0.01}
     t_rest = 0.3 if quick else 2.0
     c = [
-        Case("hydrostatic", "hydrostatic", tank, t_rest,
-             what="tank at rest, the scene's model: continuity source, extrapolated free surface"),
+        Case("hydrostatic", "hydrostatic", tank, t_rest, what="tank at rest, the defaults"),
         Case("probe: hydrostatic, the paper's method", "hydrostatic", tank, t_rest, PAPER_METHOD,
-             what="why the scene does not run the paper's method"),
+             what="the paper's method at rest"),
+        Case("probe: hydrostatic, paper's source and surface", "hydrostatic", tank, t_rest, PAPER_SS,
+             what="the paper's source and surface without tension at rest"),
         Case("probe: hydrostatic, paper's source", "hydrostatic", tank, t_rest, PPE_SOURCES["paper"],
              what="extrapolated free surface with the summation-density source"),
         Case("probe: hydrostatic, paper's surface", "hydrostatic", tank, t_rest, SURFACES["paper"],
              what="continuity source with eq. (7) on the free surface"),
     ]
-    for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.15, 0.2, 0.35, 0.5)):
+    for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.35, 0.5)):
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
-    for cfl in ((0.1,) if quick else (0.05, 0.1)):
-        c.append(Case(f"cfl {cfl:g} continuity", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl, **CONTINUITY},
-                      what="small time step, PPE source on the continuity density"))
     if not quick:  # why the enforced range is what it is: the rejected time steps, run with the check off
-        for cfl, kw in ((0.05, {}), (0.1, {}), (0.5, {}), (0.05, CONTINUITY)):
-            name = f"probe: cfl {cfl:g}" + (" continuity" if kw else "")
-            c.append(Case(name, "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl, "check_cfl": False, **kw},
+        for cfl, kw, label in ((0.05, {}, ""), (0.5, {}, ""), (0.05, PAPER_SS, ", paper's source and surface"),
+                               (0.1, PAPER_SS, ", paper's source and surface")):
+            c.append(Case(f"probe: cfl {cfl:g}{label}", "koshizuka-oka", {"dr": dr}, t1,
+                          {"cfl": cfl, "check_cfl": False, **kw},
                           what="outside the enforced CFL range, range check off (not a user setting)"))
     c.append(Case("cfl 1.0", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 1.0}, what="above the enforced limit"))
     for nu in ((1e-6, 1e-1) if quick else (1e-6, 1e-4, 1e-2, 1e-1)):
@@ -84,8 +84,6 @@ def _cases(quick: bool) -> list[Case]:
         Case("probe: wide shallow, the paper's tension", "dam-break",
              {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1, {"tension": True},
              what="negative pressures kept (step.Physics.tension)"),
-        Case("wide shallow continuity", "dam-break", {"column": (0.4, 0.1), "tank": (1.0, 0.15), "dr": dr}, t1,
-             CONTINUITY, what="PPE source on the continuity density"),
         Case("fast gate 5 m/s", "cruchaga", {"dr": dr, "gate_speed": 5.0}, 0.15 if quick else 0.35),
         Case("slow gate 0.1 m/s", "cruchaga", {"dr": dr, "gate_speed": 0.1}, 0.15 if quick else 0.35),
         Case("coarse (5 across)", "cruchaga", {"dr": 0.114 / 5}, 0.15 if quick else 0.35),
@@ -96,8 +94,8 @@ def _cases(quick: bool) -> list[Case]:
     else:
         c += [
             Case("fine dr 0.002", "cruchaga", {"dr": 0.002}, 0.35),
-            Case("fine dr 0.002 continuity", "cruchaga", {"dr": 0.002}, 0.35, CONTINUITY,
-                 what="fine spacing, PPE source on the continuity density"),
+            Case("probe: fine dr 0.002, paper's source and surface", "cruchaga", {"dr": 0.002}, 0.35, PAPER_SS,
+                 what="fine spacing, the paper's source and surface without tension"),
             Case("probe: fine dr 0.002, the paper's tension", "cruchaga", {"dr": 0.002}, 0.35, {"tension": True},
                  what="fine spacing, negative pressures kept (step.Physics.tension)"),
             Case("violent phase to 1.5 s", "koshizuka-oka", {"dr": dr}, 1.5,

@@ -405,7 +405,7 @@ class _SurfaceModel:
                             weigh=wet, edge=EDGE * flat_gradient(kernel, h_ratio, physics.dr))
         self.extrapolation = ext
         kappa = surface_factor(pressure_factor(kernel, h_ratio), ext.z / flat_weight(kernel, h_ratio, physics.dr))
-        self.kappa = ext.per_particle(kappa, 1.0)
+        self.kappa = ext.per_particle(kappa.astype(rho_star.dtype), 1.0)  # (the lattice sums are float64)
 
     def gradient(self, p):
         """``(n, 2)`` eq. (7), ``grad p / rho``."""

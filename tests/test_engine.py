@@ -82,6 +82,17 @@ def test_surface_rows_overflow_regrows_and_does_not_change_results():
     np.testing.assert_allclose(np.asarray(r.state.particles.pos), np.asarray(ref.state.particles.pos), atol=1e-8)
 
 
+def test_float32_run_stays_float32_and_follows_float64():
+    """A float32 run of the defaults keeps float32 state (the surface factor's lattice sums are float64) and its front
+    follows the float64 run's to 1e-4 m over 0.03 s. Catches a float64 constant that promotes the PPE (then CG's loop
+    carry changes type and the run does not compile) or a precision-dependent model."""
+    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=0.0)
+    a = simulate(scene, t_end=0.03, progress=False, dtype=jnp.float32)
+    b = simulate(scene, t_end=0.03, progress=False)
+    assert a.state.particles.pos.dtype == jnp.float32 and a.state.particles.p.dtype == jnp.float32
+    np.testing.assert_allclose(a.front, b.front, atol=1e-4)
+
+
 def test_padding_does_not_change_results():
     """Fifty padding rows beyond the live particles leave the positions unchanged to 1e-12. Catches padding that enters
     the neighbour lists, the density, the PPE or the pressure gradient."""
