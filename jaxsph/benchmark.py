@@ -31,6 +31,7 @@ import time
 
 import numpy as np
 
+from .models import PAPER_SOURCE_AND_SURFACE
 from .simulate import CFL_DEFAULT, CFL_RANGE
 
 __all__ = ["add_arguments", "run_from_args", "runs_table", "breakdown", "levers", "scaling"]
@@ -223,10 +224,10 @@ LEVERS = (
     ("Jacobi-only PCG", {"coarse": None}),
     ("CG tol 1e-6", {"tol": 1e-6}),
     ("CG tol 1e-4", {"tol": 1e-4}),
-    ("the paper's source and surface (models.PAPER_SOURCE_AND_SURFACE)", {"source": "density", "surface": "paper"}),
+    ("the paper's source and surface (models.PAPER_SOURCE_AND_SURFACE)", PAPER_SOURCE_AND_SURFACE),
     ("cfl 0.35 (the largest the default source allows)", {"cfl": 0.35}),
     ("the paper's source and surface at cfl 0.5 (the largest that source allows)",
-     {"cfl": 0.5, "source": "density", "surface": "paper"}),
+     {"cfl": 0.5, **PAPER_SOURCE_AND_SURFACE}),
     ("the paper's pressure with tension", {"tension": True}),
     ("float32", {"dtype": "float32"}),
     ("one step per compiled call (host round trip every step)", {"dt_out": "dt"}),
@@ -372,7 +373,8 @@ def _markdown(res: dict) -> str:
                    "over walls / wall stops |")
         out.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in res[key]:
-            out.append(f"| {r['scene']} | {r.get('model', 'default')} | {r['dr']:g} | {r['particles']} | {r['steps']} | {r['runtime_s']:.1f} | "
+            out.append(f"| {r['scene']} | {r.get('model', 'default')} | {r['dr']:g} | {r['particles']} | {r['steps']} | "
+                       f"{r['runtime_s']:.1f} | "
                        f"{r['compile_s']:.1f} | {r['ms_per_step']:.1f} | {r['particle_steps_per_s']:.3g} | "
                        f"{r['cg_median']:.0f}/{r['cg_max']} | {100 * r['density_error_mean_max']:.2f} | "
                        f"{100 * r['density_error_max']:.1f} | "
@@ -466,8 +468,6 @@ def run_from_args(args) -> int:
         else:
             res["runs"] = runs_table(repeats=args.repeats)
     if "models" in parts:
-        from .models import PAPER_SOURCE_AND_SURFACE
-
         print("[benchmark] case 1 with the defaults and with the paper's source and surface", flush=True)
         res["runs_models"] = []
         for kw in ({}, PAPER_SOURCE_AND_SURFACE):

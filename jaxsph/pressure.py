@@ -241,7 +241,7 @@ def unknowns(kind, wall_of, free) -> tuple[Bool[Array, " n"], Int[Array, " n"]]:
 
 def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source,
                  boxes: Aggregates | None = None, pos=None, coarse_inv=None, refresh=None, free=None,
-                 extrapolation=None, fold: float = 1.0):
+                 extrapolation: SurfaceRows | None = None, fold=1.0):
     """The PPE at the predicted positions.
 
     Args:

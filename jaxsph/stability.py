@@ -46,10 +46,6 @@ class Case:
     what: str = ""
 
 
-#: the paper's source and free surface without its tension (``models.PAPER_SOURCE_AND_SURFACE``)
-PAPER_SS = PAPER_SOURCE_AND_SURFACE
-
-
 def _cases(quick: bool) -> list[Case]:
     dr = 0.02 if quick else 0.008
     t1 = 0.15 if quick else 0.42
@@ -59,7 +55,8 @@ def _cases(quick: bool) -> list[Case]:
         Case("hydrostatic", "hydrostatic", tank, t_rest, what="tank at rest, the defaults"),
         Case("probe: hydrostatic, the paper's method", "hydrostatic", tank, t_rest, PAPER_METHOD,
              what="the paper's method at rest"),
-        Case("probe: hydrostatic, paper's source and surface", "hydrostatic", tank, t_rest, PAPER_SS,
+        Case("probe: hydrostatic, paper's source and surface", "hydrostatic", tank, t_rest,
+             PAPER_SOURCE_AND_SURFACE,
              what="the paper's source and surface without tension at rest"),
         Case("probe: hydrostatic, paper's source", "hydrostatic", tank, t_rest, PPE_SOURCES["paper"],
              what="extrapolated free surface with the summation-density source"),
@@ -69,8 +66,9 @@ def _cases(quick: bool) -> list[Case]:
     for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.35, 0.5)):
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
     if not quick:  # why the enforced range is what it is: the rejected time steps, run with the check off
-        for cfl, kw, label in ((0.05, {}, ""), (0.5, {}, ""), (0.05, PAPER_SS, ", paper's source and surface"),
-                               (0.1, PAPER_SS, ", paper's source and surface")):
+        paper = ", paper's source and surface"
+        for cfl, kw, label in ((0.05, {}, ""), (0.5, {}, ""), (0.05, PAPER_SOURCE_AND_SURFACE, paper),
+                               (0.1, PAPER_SOURCE_AND_SURFACE, paper)):
             c.append(Case(f"probe: cfl {cfl:g}{label}", "koshizuka-oka", {"dr": dr}, t1,
                           {"cfl": cfl, "check_cfl": False, **kw},
                           what="outside the enforced CFL range, range check off (not a user setting)"))
@@ -94,7 +92,8 @@ def _cases(quick: bool) -> list[Case]:
     else:
         c += [
             Case("fine dr 0.002", "cruchaga", {"dr": 0.002}, 0.35),
-            Case("probe: fine dr 0.002, paper's source and surface", "cruchaga", {"dr": 0.002}, 0.35, PAPER_SS,
+            Case("probe: fine dr 0.002, paper's source and surface", "cruchaga", {"dr": 0.002}, 0.35,
+                 PAPER_SOURCE_AND_SURFACE,
                  what="fine spacing, the paper's source and surface without tension"),
             Case("probe: fine dr 0.002, the paper's tension", "cruchaga", {"dr": 0.002}, 0.35, {"tension": True},
                  what="fine spacing, negative pressures kept (step.Physics.tension)"),

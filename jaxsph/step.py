@@ -394,24 +394,21 @@ class _SurfaceModel:
         self.pairs, self.mass, self.free = pairs, P.mass, free
         self.extrapolation, self.kappa = None, 1.0
         if physics.surface == "paper":
-            self.rho, self.force_mass, self.surface = rho_star, P.mass, None
+            self.rho, self.force_mass = rho_star, P.mass
             return
         fl = P.kind == FLUID
         wet = gather(*unknowns(P.kind, P.wall_of, free))  # PoissonSystem.wet, before the system exists
         self.rho = jnp.full_like(rho_star, physics.rho0)
         self.force_mass = jnp.where(fl | wet, P.mass, 0.0)
-        self.surface = free & fl
-        ext = extrapolation(pairs, P.mass, physics.rho0, self.surface, fl | wet, fl & ~free, DELTA * physics.dr, rows,
+        ext = extrapolation(pairs, P.mass, physics.rho0, free & fl, fl | wet, fl & ~free, DELTA * physics.dr, rows,
                             weigh=wet, edge=EDGE * flat_gradient(kernel, h_ratio, physics.dr))
         self.extrapolation = ext
         kappa = surface_factor(pressure_factor(kernel, h_ratio), ext.z / flat_weight(kernel, h_ratio, physics.dr))
         self.kappa = ext.per_particle(kappa.astype(rho_star.dtype), 1.0)  # (the lattice sums are float64)
 
     def gradient(self, p):
-        """``(n, 2)`` eq. (7), ``grad p / rho``."""
-        if self.surface is not None:
-            p = jnp.where(self.surface, self.kappa * p, p)
-        return pressure_gradient(self.pairs, p, self.rho, self.force_mass)
+        """``(n, 2)`` eq. (7), ``grad p / rho``, with the surface rows' pressure times ``kappa`` (1 elsewhere)."""
+        return pressure_gradient(self.pairs, self.kappa * p, self.rho, self.force_mass)
 
     def divergence(self, vel):
         """``(n,)`` ``div u`` (``operators.divergence``)."""

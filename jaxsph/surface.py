@@ -1,4 +1,4 @@
-"""The extrapolated free surface (``step.Physics.surface = "extrapolated"``, the hydrostatic scene's model).
+"""The extrapolated free surface (``step.Physics.surface = "extrapolated"``, the default).
 
 The surface of the water lies half a spacing outside the centres of its surface particles. The paper's
 condition, ``p = 0`` on those centres (eq. 17), puts it at the centres instead, and eq. (7) then gives a
@@ -97,7 +97,6 @@ class SurfaceRows(eqx.Module):
         return jnp.full((self.n,), fill, v.dtype).at[self.rows].set(v, mode="drop")
 
 
-
 def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, delta: float, capacity: int,
                   weigh=None, edge=None) -> SurfaceRows:
     """The weights ``e_sj`` of ``p_s = sum_j e_sj p_j`` (module docstring), for the first ``capacity`` particles of
@@ -112,6 +111,9 @@ def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, 
         capacity: ``S``, the number of rows (static); more surface particles set ``overflow``.
         weigh: ``(n,)`` the particles counted in ``z`` (default: the donors).
         edge: the smallest ``|sum_j V_j grad W_sj|`` [1/m] of a particle that gets a row (``EDGE``); ``None``: any.
+    Returns:
+        the ``SurfaceRows``: a row for each of the first ``capacity`` particles of ``surface`` (zero weights where it
+        has no donor or sits in a void).
     """
     n = surface.shape[0]
     rows = jnp.nonzero(surface, size=capacity, fill_value=n)[0]
