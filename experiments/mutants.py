@@ -37,6 +37,7 @@ TESTS = [
     "tests/test_physics.py::test_case1_early_front_below_the_ritter_speed",
     "tests/test_physics.py::test_case2_front_against_its_data",
     "tests/test_physics.py::test_still_water_every_frame",
+    "tests/test_physics.py::test_case1_at_the_smallest_time_step_gains_no_energy",
 ]
 
 #: (name, file under jaxsph/, exact source text, its replacement); each text occurs exactly once
@@ -78,8 +79,11 @@ MUTANTS = [
      "return 1.0 + (kappa - 1.0) * jnp.clip(fill, 0.0, 1.0) ** 4",
      "return 1.0 + 0.0 * kappa * fill"),
     ("continuity density update sign", "step.py",
-     "rho_c = P.rho * (1.0 - dt * div_star)",
-     "rho_c = P.rho * (1.0 + dt * div_star)"),
+     "+ P.rho * dt * div_star",
+     "- P.rho * dt * div_star"),
+    ("continuity source: the whole density error per step", "step.py",
+     "DENSITY_CORRECTION = 0.5",
+     "DENSITY_CORRECTION = 1.0"),
 ]
 
 

@@ -129,12 +129,12 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     from .operators import density, make_pairs
     from .particles import FLUID
     from .pressure import coarse_inverse, solve_ppe
-    from .simulate import physics_for, setup
+    from .simulate import default_cfl, physics_for, setup
     from .step import Params, make_step, pressure_system
 
     physics = physics_for(scene, **physics_kw)
     grid = scene.grid(scene.t_end)
-    _, _, dt = setup(scene, scene.t_end)
+    _, _, dt = setup(scene, scene.t_end, cfl=default_cfl(scene, **physics_kw))
     params = Params(scene.h_ratio, scene.nu)
     state = _state_at(scene, t_state, **physics_kw)
     P = state.particles
@@ -214,12 +214,11 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
 PARTS = ("runs", "models", "largest-step", "breakdown", "levers", "scaling")
 #: the largest Courant number ``simulate`` accepts for the default PPE source
 LARGEST_CFL = CFL_RANGE["continuity"][1]
-#: case 1 at dr = 0.003 is also timed at these Courant numbers (``largest-step``): a larger step inside
-#: the enforced range, and the limit itself
-LARGER_CFLS = (0.3, LARGEST_CFL)
+#: case 1 at dr = 0.003 is also timed at these Courant numbers (``largest-step``): the limit of the enforced range
+LARGER_CFLS = (LARGEST_CFL,)
 
 LEVERS = (
-    ("default (two-level PCG, tol 1e-5, cfl 0.2, no tension, float64, 24 steps per frame, coarse matrix every "
+    (f"default (two-level PCG, tol 1e-5, cfl {CFL_DEFAULT['continuity']}, no tension, float64, coarse matrix every "
      "20 steps)", {}),
     ("Jacobi-only PCG", {"coarse": None}),
     ("CG tol 1e-6", {"tol": 1e-6}),
@@ -359,7 +358,7 @@ def _markdown(res: dict) -> str:
     out = [f"# Benchmark\n\nMachine: {m['cpus']} CPU cores ({m['processor']}), {m['platform']}; jax {m['jax']}, "
            f"backend {m['backend']} ({', '.join(m['devices'])}); XLA_FLAGS `{m['xla_flags']}`. "
            f"Wall time of the last call {res['wall_s']:.0f} s (parts: {', '.join(res.get('parts_run', []))}).\n"]
-    titles = [("runs", f"Runs to the standard end times (default cfl {CFL_DEFAULT})")]
+    titles = [("runs", f"Runs to the standard end times (default cfl {CFL_DEFAULT['continuity']})")]
     titles += [("runs_models", "Case 1 with the defaults and with the paper's source and surface "
                                 "(models.PAPER_SOURCE_AND_SURFACE), same call")]
     titles += [(f"runs_cfl_{cfl:g}", f"Case 1 at cfl {cfl:g}" + (" (the largest the code allows)" if cfl == LARGEST_CFL

@@ -94,7 +94,7 @@ class FrontModel(eqx.Module):
         return jnp.concatenate([f0[None], fronts]), info
 
 
-def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, checkpoint: bool = True,
+def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float | None = None, checkpoint: bool = True,
                 h_ratio_max: float = 1.5, tol: float = 1e-8, **physics_kw) -> FrontModel:
     """A differentiable front model of ``scene`` to ``t_end``, checkpointed per output frame of
     ``dt_out`` (reverse mode keeps one frame's steps in memory at a time: keep frames short).
@@ -107,8 +107,9 @@ def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float = 0.2, ch
     (particle-scale chaos, free-surface switching): on case 1 at dr = 0.008 it is informative over about
     100 steps and useless beyond about 400 (``gradient_vs_length``; the numbers are in docs/validation.md).
     """
-    from .simulate import physics_for, setup, simulate
+    from .simulate import default_cfl, physics_for, setup, simulate
 
+    cfl = default_cfl(scene, **physics_kw) if cfl is None else cfl
     n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl)
     grid = scene.grid(t_end, h_ratio_max)
     r = simulate(scene, t_end=t_end, dt_out=dt_out, cfl=cfl, grid=grid, progress=False, snapshot_times=[],
@@ -186,7 +187,7 @@ def gradient_cost(dr: float = 0.008, n_steps: int = 1000, repeats: int = 3) -> d
             "grad": {"h_ratio": float(g.h_ratio), "nu": float(g.nu), "kernel_weight": float(g.kernel_weight)}}
 
 
-def gradient_vs_length(dr: float = 0.008, frames=(2, 6, 12, 24, 45, 67), eps: float = 1e-3) -> list[dict]:
+def gradient_vs_length(dr: float = 0.008, frames=(3, 9, 18, 36, 67), eps: float = 1e-3) -> list[dict]:
     """AD against central differences of the soft front with respect to ``h_ratio`` after rollouts of
     increasing length (case 1, ``frames`` of 5 ms): where their ratio leaves 1, the gradient stops
     predicting the response."""

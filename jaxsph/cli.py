@@ -60,9 +60,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--gate-speed", type=float, default=None,
                    help="gate lifting speed [m/s] (default: none for dam-break, 0.86 for cruchaga)")
     r.add_argument("--nu", type=float, default=None, help="kinematic viscosity [m^2/s] (0: inviscid)")
-    r.add_argument("--cfl", type=float, default=CFL_DEFAULT,
-                   help="Courant number of the time-step rule (allowed: "
-                        + "; ".join(f"{lo}-{hi} with the {'paper' if s == 'density' else s} source"
+    r.add_argument("--cfl", type=float, default=None,
+                   help="Courant number of the time-step rule (allowed, default: "
+                        + "; ".join(f"{lo}-{hi}, {CFL_DEFAULT[s]} with the {'paper' if s == 'density' else s} source"
                                     for s, (lo, hi) in CFL_RANGE.items()) + ")")
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
                    help="PPE right-hand side: paper (eq. (14) on the summation density); mixed (velocity "
@@ -234,6 +234,10 @@ def run(args) -> int:
     failed run or write, 2 is raised as ``ValueError``, 130 on Ctrl-C)."""
     _check_numbers(args)
     scene = _scene(args)  # validates every input before any compilation
+    if args.cfl is None:
+        from .simulate import default_cfl
+
+        args.cfl = default_cfl(scene, **_options(args))
     if args.dump_config:
         from .config import dump
         from .simulate import physics_for

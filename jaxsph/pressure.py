@@ -304,11 +304,13 @@ class SolveInfo(eqx.Module):
 
 def pcg(matvec, b, x0, precondition, tol: float, maxiter: int):
     """Preconditioned conjugate gradients (``precondition(r) = M^-1 r``); stops at ``|r| <= tol |b|``.
+    ``b = 0`` returns ``x = 0`` without iterating (a zero cotangent in reverse mode).
 
     Returns ``(x, iterations, |r| / |b|)``.
     """
     bnorm = jnp.linalg.norm(b)
     thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
+    x0 = jnp.where(bnorm > 0, x0, 0.0)
     r = b - matvec(x0)
     z = precondition(r)
     init = (x0, r, z, jnp.vdot(r, z), 0)
@@ -337,17 +339,21 @@ def solve_ppe(system: PoissonSystem, b, x0, tol: float = 1e-5, maxiter: int = 10
     ``method="pcg"`` (default): the preconditioned CG above (``PoissonSystem.precondition``: Jacobi,
     plus the coarse correction when the system has one), which reports its iteration count,
     wrapped in ``lax.custom_linear_solve(symmetric=True)`` so that gradients are taken implicitly (one
-    adjoint CG solve with the same, symmetric, operator). ``method="jax"``: the same preconditioned
+    adjoint CG solve with the same, symmetric, operator, started from zero: the forward start ``x0`` is a
+    pressure, not a guess of the cotangent's solution). ``method="jax"``: the same preconditioned
     problem through ``jax.scipy.sparse.linalg.cg`` (also implicitly differentiated; it does not report
     iterations, so ``iterations = -1``).
     """
     x0 = jnp.where(system.active, x0, 0.0)
     if method == "pcg":
-        def solve(mv, rhs):
-            x, k, res = pcg(mv, rhs, x0, system.precondition, tol, maxiter)
+        def solve(mv, rhs, start=x0):
+            x, k, res = pcg(mv, rhs, start, system.precondition, tol, maxiter)
             return x, (k, res)
 
-        u, (k, res) = lax.custom_linear_solve(system.matvec, b, solve, symmetric=True, has_aux=True)
+        def adjoint(mv, rhs):
+            return solve(mv, rhs, jnp.zeros_like(rhs))
+
+        u, (k, res) = lax.custom_linear_solve(system.matvec, b, solve, adjoint, symmetric=True, has_aux=True)
     elif method == "jax":
         u, _ = jax.scipy.sparse.linalg.cg(system.matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter,
                                           M=system.precondition)

@@ -33,12 +33,13 @@ from .step import (Params, Physics, State, kernel_and_h, make_step, n_substeps, 
                    with_neighbours)
 
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "output_interval",
-           "CFL_MAX", "CFL_RANGE", "SERIES", "CFL_DEFAULT"]
+           "CFL_MAX", "CFL_RANGE", "SERIES", "CFL_DEFAULT", "default_cfl"]
 
-#: the Courant number of the time-step rule when none is given (``simulate``, ``--cfl``), a margin of 2.5
-#: below the largest allowed: the hydrostatic tank's start-up transient and the density error grow with
-#: dt (measurements: docs/decisions.md)
-CFL_DEFAULT = 0.2
+#: the Courant number of the time-step rule when none is given (``simulate``, ``--cfl``), for each PPE source
+#: (``Physics.source``): the continuity source is stable and as accurate up to 0.35 (its fronts, energy and
+#: still water: docs/decisions.md); the paper's source keeps the margin of 2.5 below its largest, since its
+#: start-up transient and density error grow with dt
+CFL_DEFAULT = {"density": 0.2, "mixed": 0.2, "continuity": 0.3}
 #: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
 #: ``step.time_step``), ``(low, high)``: below ``low`` the source gains energy (the paper's free-surface
 #: artefact grows like 1/dt^2), up to ``high`` the dam breaks are stable without tension (the stability
@@ -136,8 +137,16 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
                    moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
 
 
-def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float = CFL_DEFAULT):
-    """Time stepping of a run: ``(n_frames, n_sub, dt)`` with ``n_frames * n_sub * dt = t_end``."""
+def default_cfl(scene: Scene, **physics_kw) -> float:
+    """The Courant number a run of ``scene`` with these ``Physics`` options takes when none is given
+    (``CFL_DEFAULT`` of its PPE source)."""
+    return CFL_DEFAULT[physics_for(scene, coarse=None, **physics_kw).source]
+
+
+def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float | None = None):
+    """Time stepping of a run: ``(n_frames, n_sub, dt)`` with ``n_frames * n_sub * dt = t_end``; ``cfl``
+    defaults to ``default_cfl(scene)`` (the scene's own PPE source)."""
+    cfl = default_cfl(scene) if cfl is None else cfl
     n_frames = max(1, math.ceil(t_end / dt_out - 1e-9))
     dt_max = time_step(scene.h_ratio * scene.dr, scene.velocity_scale, scene.nu, scene.nu > 0, cfl,
                        scene.gate_speed)
@@ -368,7 +377,7 @@ def _progress(msg):
 
 
 def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None = None,
-             dt_out: float | None = None, cfl: float = CFL_DEFAULT, capacity: int | None = None,
+             dt_out: float | None = None, cfl: float | None = None, capacity: int | None = None,
              grid: Grid | None = None, snapshot_times=None, progress: bool = True,
              max_regrow: int = 8, dtype=None, strict: bool = False, carry_neighbours: bool = True,
              check_cfl: bool = True, probes=(), **physics_kw) -> Result:
@@ -378,7 +387,8 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         params: traced parameters (default: the scene's ``h_ratio`` and ``nu``).
         dt_out: output interval [s] (the time step is fitted to divide it); default 5 ms, or ``t_end`` if
             shorter.
-        cfl: Courant number of the time-step rule (``step.time_step``).
+        cfl: Courant number of the time-step rule (``step.time_step``); default: ``CFL_DEFAULT`` of the
+            PPE source.
         capacity: particle-array capacity (default: the live count).
         grid: neighbour grid (default: ``scene.grid(t_end)``); its capacities grow on overflow.
         snapshot_times: times [s] at which to keep the particles (default: 4 evenly spaced).
@@ -449,10 +459,11 @@ def _check_request(scene, params, t_end, dt_out, cfl, check_cfl, probes, dtype, 
         raise ValueError(f"t_end: must be > 0 s, got {t_end!r}")
     physics = physics_for(scene, **physics_kw)  # the scene's options, then the caller's (no compilation)
     source = physics.source
+    cfl = CFL_DEFAULT[source] if cfl is None else cfl
     lo, hi = CFL_RANGE[source] if check_cfl else (1e-3, 1.0)
     if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
         raise ValueError(f"cfl: {cfl!r} outside the allowed range [{lo}, {hi}] for the PPE source {source!r} "
-                         f"(the stability suite: below {lo} the source gains energy; the default is {CFL_DEFAULT})")
+                         f"(the stability suite: below {lo} the source gains energy; the default is {CFL_DEFAULT[source]})")
     dt_out = output_interval(t_end, dt_out)
     if isinstance(dt_out, bool) or not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
         raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")

@@ -29,6 +29,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .models import PAPER_METHOD, PAPER_SOURCE_AND_SURFACE, PPE_SOURCES, SURFACES
+from .simulate import CFL_DEFAULT
+
+#: the float64 run the float32 case is compared with: case 1 at the default Courant number
+REFERENCE = f"cfl {CFL_DEFAULT['continuity']:g}"
 
 __all__ = ["Case", "CASES", "QUICK_CASES", "energy_gain", "run_case", "run_suite", "main"]
 
@@ -63,7 +67,7 @@ def _cases(quick: bool) -> list[Case]:
         Case("probe: hydrostatic, paper's surface", "hydrostatic", tank, t_rest, SURFACES["paper"],
              what="continuity source with eq. (7) on the free surface"),
     ]
-    for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.35, 0.5)):
+    for cfl in ((0.05, 0.5) if quick else (0.05, 0.1, 0.2, 0.3, 0.35, 0.5)):
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
     if not quick:  # why the enforced range is what it is: the rejected time steps, run with the check off
         paper = ", paper's source and surface"
@@ -85,10 +89,11 @@ def _cases(quick: bool) -> list[Case]:
         Case("fast gate 5 m/s", "cruchaga", {"dr": dr, "gate_speed": 5.0}, 0.15 if quick else 0.35),
         Case("slow gate 0.1 m/s", "cruchaga", {"dr": dr, "gate_speed": 0.1}, 0.15 if quick else 0.35),
         Case("coarse (5 across)", "cruchaga", {"dr": 0.114 / 5}, 0.15 if quick else 0.35),
-        Case("float32", "koshizuka-oka", {"dr": dr}, t1, {"dtype": "float32"}, what="vs the float64 'cfl 0.2' run"),
+        Case("float32", "koshizuka-oka", {"dr": dr}, t1, {"dtype": "float32"}, what=f"vs the float64 '{REFERENCE}' run"),
     ]
     if quick:
-        c.append(Case("cfl 0.2", "koshizuka-oka", {"dr": dr}, t1, {"cfl": 0.2}, what="float64 reference"))
+        c.append(Case(REFERENCE, "koshizuka-oka", {"dr": dr}, t1, {"cfl": CFL_DEFAULT["continuity"]},
+                      what="float64 reference"))
     else:
         c += [
             Case("fine dr 0.002", "cruchaga", {"dr": 0.002}, 0.35),
@@ -221,7 +226,7 @@ def run_suite(cases, out: str | None = None, progress=print) -> list[dict]:
         recs.append(rec)
         progress(f"[{i + 1}/{len(cases)}] {c.name}: {rec['status']}"
                  + (f"  ({rec['steps']} steps, {rec['runtime_s']:.1f} s)" if "steps" in rec else ""))
-    ref = next((r for r in recs if r["case"] == "cfl 0.2"), None)
+    ref = next((r for r in recs if r["case"] == REFERENCE), None)
     f32 = next((r for r in recs if r["case"] == "float32"), None)
     if ref and f32 and "_result" in ref and "_result" in f32:
         a, b = ref["_result"], f32["_result"]

@@ -41,8 +41,12 @@ from .surface import (DELTA, EDGE, SURFACES, extrapolation, flat_gradient, flat_
 SOURCES = ("density", "mixed", "continuity")
 #: the continuity source's relaxation factor when none is given (``Physics.relaxation``)
 RELAXATION = 0.3
+#: the fraction of the continuity density's error ``rho0 - rho_c`` that one step's PPE removes. Removing all
+#: of it (1) lets the approximate projection's error overshoot from step to step: a period-2 pressure
+#: oscillation that gains energy at small time steps and fine spacings (docs/decisions.md)
+DENSITY_CORRECTION = 0.5
 
-__all__ = ["SOURCES", "SURFACES", "RELAXATION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
+__all__ = ["SOURCES", "SURFACES", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
            "time_step", "with_coarse", "kernel_and_h", "with_neighbours"]
 
 
@@ -70,8 +74,9 @@ class Physics(eqx.Module):
             factor ``kappa`` in eq. (7), wet walls at the water line, no force from dry walls, eq. (7) and the
             divergence in ``rho0``. ``"paper"``: p = 0 on the surface particles (eq. 17), eq. (7) in ``rho*``.
         source: the PPE right-hand side, one of ``SOURCES``. ``"continuity"`` (default):
-            ``(rho0 - rho_c (1 - dt div u*) + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, with ``rho_c``
-            (``Particles.rho``, ``rho0`` on the free surface) integrated by ``d rho / dt = -rho div u``;
+            ``(gamma (rho0 - rho_c) + rho_c dt div u* + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, with ``rho_c``
+            (``Particles.rho``, ``rho0`` on the free surface) integrated by ``d rho / dt = -rho div u`` and
+            ``gamma = DENSITY_CORRECTION``;
             ``"density"`` (the paper's eq. 14): ``(rho0 - rho*) / (rho0 dt^2)``, which reads a truncated support as
             expansion and is stiff at small dt (docs/decisions.md); ``"mixed"`` (Asai et al. 2012):
             ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``.
@@ -432,10 +437,9 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
         div_star = model.divergence(u_star)
         if physics.source == "mixed":
             source = div_star / dt + physics.alpha * source
-        else:  # continuity: eq. (14) on rho_c, plus alpha times the compression of rho*
-            rho_c = P.rho * (1.0 - dt * div_star)
-            source = (physics.rho0 - rho_c + physics.alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) \
-                / (physics.rho0 * dt**2)
+        else:  # continuity: a share of rho_c's error, the divergence of u*, alpha times the compression of rho*
+            source = (DENSITY_CORRECTION * (physics.rho0 - P.rho) + P.rho * dt * div_star
+                      + physics.alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
     refresh = None if cache is None else cache.age >= physics.coarse_every
     system, b, _ = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, source,
                                 boxes=physics.coarse, pos=r_star, coarse_inv=None if cache is None else cache.inv,

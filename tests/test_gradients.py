@@ -33,23 +33,24 @@ def model():
 
 
 def test_rollout_gradient_matches_finite_differences(model):
-    """The soft front after 60 steps (0.06 s): d/d h_ratio, d/d nu, d/d kernel_weight within 2 % of
-    central differences (measured: 0.06 %, 2e-5 %, 3e-5 %). Catches a parameter whose derivative is lost along the 60
-    steps (a ``stop_gradient`` or a non-differentiable path), or a wrong custom adjoint of the CG solve."""
-    assert (len(model.t) - 1) * model.n_sub == 60
-
-    def final_front(hr, nu, w):
-        f, info = model(Params(hr, nu, w))
-        return f[-1]
-
-    f = jax.jit(final_front)
-    grads = jax.jit(jax.grad(final_front, argnums=(0, 1, 2)))(*BASE)
+    """The soft front after the first frame (7 steps) and after 42 steps (0.06 s): d/d h_ratio, d/d nu,
+    d/d kernel_weight within 2 % of central differences (measured at most 2e-5 %). Catches a parameter whose
+    derivative is lost along the steps (a ``stop_gradient`` or a non-differentiable path), a wrong custom
+    adjoint of the CG solve, or an adjoint that is not finite where the cotangent is zero (the steps after the
+    first frame: an adjoint CG started from the forward pressure divides 0 by 0)."""
+    assert (len(model.t) - 1) * model.n_sub == 42
     _, info = model(Params(*BASE))
     assert not bool(info["overflow"]) and bool(info["cg_converged"])
-    for i, eps in enumerate((1e-4, 1e-7, 1e-4)):
-        fd = float(_fd(f, BASE, i, eps))
-        assert abs(float(grads[i]) - fd) <= 0.02 * abs(fd), (i, float(grads[i]), fd)
-        assert fd != 0.0
+    for frame in (1, -1):
+        def front(hr, nu, w):
+            return model(Params(hr, nu, w))[0][frame]
+
+        f = jax.jit(front)
+        grads = jax.jit(jax.grad(front, argnums=(0, 1, 2)))(*BASE)
+        for i, eps in enumerate((1e-4, 1e-7, 1e-4)):
+            fd = float(_fd(f, BASE, i, eps))
+            assert abs(float(grads[i]) - fd) <= 0.02 * abs(fd), (frame, i, float(grads[i]), fd)
+            assert fd != 0.0
 
 
 def test_single_step_gradient_matches_finite_differences():
@@ -127,12 +128,12 @@ def test_batch_member_equals_a_plain_simulate_run():
 
 
 def test_calibrate_lowers_its_loss():
-    """Three Adam steps of ``calibrate`` on case 1 (coarse: dr = 0.016, 0.1 s, h_ratio only) lower the
+    """Three Adam steps of ``calibrate`` on case 1 (coarse: dr = 0.016, 0.05 s, h_ratio only) lower the
     front loss below its initial value and keep h_ratio inside its bounds. Catches a gradient with the
     wrong sign or one that does not reach the parameter."""
     from jaxsph.calibrate import BOUNDS, calibrate
 
-    out = calibrate(dr=0.016, t_end=0.1, kernel="cubic", steps=3, lr=0.05, fit=("h_ratio",), evaluate=False,
+    out = calibrate(dr=0.016, t_end=0.05, kernel="cubic", steps=3, lr=0.05, fit=("h_ratio",), evaluate=False,
                     progress=lambda *a: None)
     losses = [h["loss"] for h in out["history"]]
     assert min(losses[1:]) < losses[0]

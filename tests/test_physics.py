@@ -92,7 +92,7 @@ def test_case1_front_against_the_stored_reference(case1):
     """Case 1 at dr = 0.008 to t = 0.3 s follows the front this engine computed when the reference was
     stored (``tests/data/case1_front_dr0.008.csv``): within 1e-5 m (0.1 % of dr) up to t = 0.2 s and
     5e-3 m after it, when the front nears the right wall (impact at t ~ 0.26 s). Changing the CG tolerance from
-    1e-5 to 1e-7 moves it by at most 2e-8 m up to t = 0.2 s, 4e-5 m at 0.24 s and 1.7e-3 m at 0.3 s, so these
+    1e-5 to 1e-7 moves it by at most 1.1e-8 m up to t = 0.2 s, 1.3e-8 m at 0.24 s and 6.9e-4 m at 0.3 s, so these
     bounds pass round-off and fail any change to the dynamics (a 20 % weaker pressure gradient moves the front by
     centimetres). Regenerate the file (``python tests/data/make_reference.py``) only with a deliberate model
     change."""
@@ -106,7 +106,7 @@ def test_case1_front_against_the_stored_reference(case1):
 
 def test_case1_front_against_koshizuka_oka(case1):
     """Case 1, dr = 0.008, t = 0.3 s: front MRE against the PySPH digitization of the experiment, over its 8
-    measured points after t = 0, within the paper's 20.41 % and our own 12 % (measured 10.6 %); through the
+    measured points after t = 0, within the paper's 20.41 % and our own 12 % (measured 9.5 %); through the
     impact no fluid reaches a wall
     row (the wall guard never acts). Catches a model that breaks the dam at the wrong speed."""
     scene, r = case1
@@ -120,7 +120,7 @@ def test_case1_early_front_below_the_ritter_speed(case1):
     """Before the impact the front of case 1 is behind Ritter's shallow-water front ``W + 2 sqrt(g H) t``
     (an upper bound: the column starts at rest, and the shallow-water limit is reached only far from the
     dam) and its speed rises towards it: at ``T = t sqrt(g / H) = 1.0-1.4`` it is 0.6-0.85 of
-    ``2 sqrt(g H)`` (measured 0.65-0.74). Catches a front driven too fast or too slowly (gravity
+    ``2 sqrt(g H)`` (measured 0.63-0.70). Catches a front driven too fast or too slowly (gravity
     or pressure gradient off by 20 %)."""
     scene, r = case1
     W, H = scene.column
@@ -146,3 +146,17 @@ def test_case2_front_against_its_data():
     assert errs["cruchaga_2007_front_ethersph.csv"]["n_points"] == 3
     assert errs["cruchaga_2007_front_bcynuaa_ethersph.csv"]["mre"] <= 6.0
     assert r.fluid_outside_tank() == 0 and r.cg_stats()["unconverged_steps"] == 0
+
+
+def test_case1_at_the_smallest_time_step_gains_no_energy():
+    """Case 1 at dr = 0.016 and the smallest Courant number the continuity source allows (0.1), to 0.42 s: the
+    fluid's kinetic + potential energy never rises above its initial value by more than 0.005 % of the potential
+    energy (measured 0.0000 %; the projection and the free surface only remove energy). Catches a PPE source that
+    removes all of the continuity density's error in every step (``step.DENSITY_CORRECTION = 1``: a period-2
+    pressure oscillation, 0.018 % here and 0.26 % at dr = 0.008) or a source whose error grows like 1/dt^2."""
+    from jaxsph.simulate import CFL_RANGE
+    from jaxsph.stability import energy_gain
+
+    r = simulate(koshizuka_oka(dr=0.016), cfl=CFL_RANGE["continuity"][0], progress=False, snapshot_times=[])
+    assert r.t[-1] == pytest.approx(0.42)
+    assert energy_gain(r) <= 5e-5
