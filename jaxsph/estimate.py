@@ -22,8 +22,9 @@ __all__ = ["RunEstimate", "estimate", "particle_count", "available_memory", "gri
 MEMORY_BASE = 900e6
 #: peak resident memory per particle (particle arrays, neighbour lists and the compiled step's buffers) [bytes]
 MEMORY_PER_PARTICLE = 18e3
-#: measured cost of one step per particle (case 1 and the scaling study of the benchmark: 2.8-3.6 us) [s]
-SECONDS_PER_PARTICLE_STEP = 3.5e-6
+#: measured cost of one step per particle of the default model (case 1 at dr = 0.003, benchmark ``models``:
+#: 6.3 us) [s]
+SECONDS_PER_PARTICLE_STEP = 6.5e-6
 
 
 @dataclasses.dataclass(frozen=True)

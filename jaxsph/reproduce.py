@@ -447,8 +447,10 @@ def _default_model_section(out) -> list[str]:
              "divergence with `rho0` (an adjoint pair: the pressure does no work on a divergence-free flow), "
              "multiplies the surface pressure in eq. (7) by a factor from the kernel that balances the top rows at "
              "rest (1.122, phased out where the water below is thin), keeps a pressure on the water line's wall "
-             "particles and none on dry walls, and takes the PPE source from the continuity density, which a cut-off "
-             "support below the surface does not read as expansion. Negative pressures are set to 0. "
+             "particles and none on dry walls, and takes the PPE source from the divergence of the predicted velocity plus "
+             "half of the continuity density's error per step (a cut-off support below the surface is not read as "
+             "expansion; correcting all of it at once overshoots, as the projection is approximate). Negative "
+             "pressures are set to 0; the step runs at CFL 0.3 (the paper's method at 0.2). "
              "`paper-no-tension` below is `models.PAPER_SOURCE_AND_SURFACE`: the paper's source and surface with "
              "negative pressures set to 0.", ""]
     path = os.path.join(out, "model.json")
