@@ -304,13 +304,12 @@ class SolveInfo(eqx.Module):
 
 def pcg(matvec, b, x0, precondition, tol: float, maxiter: int):
     """Preconditioned conjugate gradients (``precondition(r) = M^-1 r``); stops at ``|r| <= tol |b|``.
-    ``b = 0`` returns ``x = 0`` without iterating (a zero cotangent in reverse mode).
+    ``b = 0`` from ``x0 = 0`` returns ``x = 0`` without iterating (a zero cotangent in reverse mode).
 
     Returns ``(x, iterations, |r| / |b|)``.
     """
     bnorm = jnp.linalg.norm(b)
     thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
-    x0 = jnp.where(bnorm > 0, x0, 0.0)
     r = b - matvec(x0)
     z = precondition(r)
     init = (x0, r, z, jnp.vdot(r, z), 0)
