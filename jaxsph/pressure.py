@@ -336,29 +336,28 @@ def solve_ppe(system: PoissonSystem, b, x0, tol: float = 1e-5, maxiter: int = 10
     """Solve ``A u = b`` matrix-free; returns ``(p, info)`` with ``p = P u`` for every particle.
 
     ``method="pcg"`` (default): the preconditioned CG above (``PoissonSystem.precondition``: Jacobi,
-    plus the coarse correction when the system has one), which reports its iteration count,
-    wrapped in ``lax.custom_linear_solve(symmetric=True)`` so that gradients are taken implicitly (one
-    adjoint CG solve with the same, symmetric, operator, started from zero: the forward start ``x0`` is a
-    pressure, not a guess of the cotangent's solution). ``method="jax"``: the same preconditioned
-    problem through ``jax.scipy.sparse.linalg.cg`` (also implicitly differentiated; it does not report
-    iterations, so ``iterations = -1``).
+    plus the coarse correction when the system has one), which reports its iteration count.
+    ``method="jax"``: the same preconditioned problem through ``jax.scipy.sparse.linalg.cg``, which does not
+    report iterations (``iterations = -1``). Either is wrapped in ``lax.custom_linear_solve(symmetric=True)``
+    so that gradients are taken implicitly: one adjoint solve with the same, symmetric, operator, started from
+    zero (the forward start ``x0`` is a pressure, not a guess of the cotangent's solution; from it a zero
+    cotangent would iterate on 0/0).
     """
-    x0 = jnp.where(system.active, x0, 0.0)
-    if method == "pcg":
-        def solve(mv, rhs, start=x0):
+    if method not in ("pcg", "jax"):
+        raise ValueError(f"method: unknown PPE solver {method!r}; allowed: 'pcg', 'jax'")
+
+    def solve(mv, rhs, start):
+        if method == "pcg":
             x, k, res = pcg(mv, rhs, start, system.precondition, tol, maxiter)
             return x, (k, res)
-
-        def adjoint(mv, rhs):
-            return solve(mv, rhs, jnp.zeros_like(rhs))
-
-        u, (k, res) = lax.custom_linear_solve(system.matvec, b, solve, adjoint, symmetric=True, has_aux=True)
-    elif method == "jax":
-        u, _ = jax.scipy.sparse.linalg.cg(system.matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter,
+        x, _ = jax.scipy.sparse.linalg.cg(mv, rhs, x0=start, tol=tol, atol=0.0, maxiter=maxiter,
                                           M=system.precondition)
-        k = jnp.asarray(-1)
-        res = jnp.linalg.norm(b - system.matvec(u)) / jnp.maximum(jnp.linalg.norm(b), jnp.finfo(b.dtype).tiny)
-    else:
-        raise ValueError(f"method: unknown PPE solver {method!r}; allowed: 'pcg', 'jax'")
+        res = jnp.linalg.norm(rhs - mv(x)) / jnp.maximum(jnp.linalg.norm(rhs), jnp.finfo(rhs.dtype).tiny)
+        return x, (jnp.asarray(-1, jnp.int32), res)
+
+    x0 = jnp.where(system.active, x0, 0.0)
+    u, (k, res) = lax.custom_linear_solve(system.matvec, b, lambda mv, rhs: solve(mv, rhs, x0),
+                                          lambda mv, rhs: solve(mv, rhs, jnp.zeros_like(rhs)),
+                                          symmetric=True, has_aux=True)
     info = SolveInfo(jnp.asarray(k, jnp.int32), res, res <= tol * 1.0001)
     return system.expand(u), info

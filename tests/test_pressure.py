@@ -111,6 +111,28 @@ def test_cg_solves_and_solvers_agree(surface):
     assert not bool(short.converged) and int(short.iterations) == 3
 
 
+@pytest.mark.parametrize("method", ["pcg", "jax"])
+def test_adjoint_of_a_warm_started_solve_is_finite_for_a_zero_cotangent(method):
+    """The implicit adjoint of ``solve_ppe`` from a warm start (the carried pressure): a zero cotangent gives a zero
+    gradient, and a non-zero one the gradient of ``A^-1`` (``A^-1 c``, A symmetric) to 1e-6. Catches an adjoint CG
+    started from the forward's ``x0``, which iterates on 0/0 for a zero cotangent (every step after the observed
+    frame of a rollout) and returns NaN."""
+    scene, P, system, b, free = _system()
+    p0, _ = solve_ppe(system, b, jnp.zeros_like(b), tol=1e-12, maxiter=2000, method=method)
+
+    def weighted(bb, w):
+        return jnp.sum(w * solve_ppe(system, bb, p0, tol=1e-12, maxiter=2000, method=method)[0])
+
+    zero = jax.grad(weighted)(b, jnp.zeros_like(b))
+    assert np.all(np.asarray(zero) == 0.0)
+    c = jnp.where(system.active, 1.0, 0.0)
+    g = jax.grad(weighted)(b, c)
+    expected, _ = solve_ppe(system, c, jnp.zeros_like(b), tol=1e-12, maxiter=2000, method=method)
+    active = np.asarray(system.active)
+    np.testing.assert_allclose(np.asarray(g)[active], np.asarray(expected)[active], rtol=1e-6,
+                               atol=1e-6 * float(jnp.max(jnp.abs(expected))))
+
+
 @pytest.mark.parametrize("gate", [False, True])
 def test_coarse_correction_is_galerkin_and_spd(gate):
     """The two-level preconditioner: A_c equals Z^T A Z of the materialised operator, M^-1 is symmetric
