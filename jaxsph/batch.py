@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .neighbours import make_grid
-from .simulate import default_cfl, diagnostics, physics_for, rollout, setup
+from .simulate import diagnostics, physics_for, rollout, setup
 from .step import Params, State, make_step, with_neighbours
 
 __all__ = ["BatchResult", "run_spacings"]
@@ -73,8 +73,7 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     scenes = [scene_fn(dr=d) for d in drs]
     fine = scenes[int(np.argmin(drs))]
     coarse = scenes[int(np.argmax(drs))]
-    cfl = default_cfl(fine, **physics_kw) if cfl is None else cfl
-    n_frames, n_sub, dt = setup(fine, t_end, dt_out, cfl)
+    n_frames, n_sub, dt = setup(fine, t_end, dt_out, cfl, **physics_kw)
     cap = max(s.counts()["total"] for s in scenes)
     g = coarse.grid(t_end)
     hi = tuple(o + g.cell * n for o, n in zip(g.origin, g.shape))

@@ -129,12 +129,12 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     from .operators import density, make_pairs
     from .particles import FLUID
     from .pressure import coarse_inverse, solve_ppe
-    from .simulate import default_cfl, physics_for, setup
+    from .simulate import physics_for, setup
     from .step import Params, make_step, pressure_system
 
     physics = physics_for(scene, **physics_kw)
     grid = scene.grid(scene.t_end)
-    _, _, dt = setup(scene, scene.t_end, cfl=default_cfl(scene, **physics_kw))
+    _, _, dt = setup(scene, scene.t_end, **physics_kw)
     params = Params(scene.h_ratio, scene.nu)
     state = _state_at(scene, t_state, **physics_kw)
     P = state.particles

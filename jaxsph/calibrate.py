@@ -107,10 +107,9 @@ def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float | None = 
     (particle-scale chaos, free-surface switching): on case 1 at dr = 0.008 it is informative over about
     100 steps and useless beyond about 400 (``gradient_vs_length``; the numbers are in docs/validation.md).
     """
-    from .simulate import default_cfl, physics_for, setup, simulate
+    from .simulate import physics_for, setup, simulate
 
-    cfl = default_cfl(scene, **physics_kw) if cfl is None else cfl
-    n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl)
+    n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl, **physics_kw)
     grid = scene.grid(t_end, h_ratio_max)
     r = simulate(scene, t_end=t_end, dt_out=dt_out, cfl=cfl, grid=grid, progress=False, snapshot_times=[],
                  tol=tol, **physics_kw)

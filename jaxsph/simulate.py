@@ -140,13 +140,13 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
 def default_cfl(scene: Scene, **physics_kw) -> float:
     """The Courant number a run of ``scene`` with these ``Physics`` options takes when none is given
     (``CFL_DEFAULT`` of its PPE source)."""
-    return CFL_DEFAULT[physics_for(scene, coarse=None, **physics_kw).source]
+    return CFL_DEFAULT[physics_for(scene, **{**physics_kw, "coarse": None}).source]
 
 
-def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float | None = None):
+def setup(scene: Scene, t_end: float, dt_out: float = 0.005, cfl: float | None = None, **physics_kw):
     """Time stepping of a run: ``(n_frames, n_sub, dt)`` with ``n_frames * n_sub * dt = t_end``; ``cfl``
-    defaults to ``default_cfl(scene)`` (the scene's own PPE source)."""
-    cfl = default_cfl(scene) if cfl is None else cfl
+    defaults to ``default_cfl(scene, **physics_kw)`` (the PPE source of those ``Physics`` options)."""
+    cfl = default_cfl(scene, **physics_kw) if cfl is None else cfl
     n_frames = max(1, math.ceil(t_end / dt_out - 1e-9))
     dt_max = time_step(scene.h_ratio * scene.dr, scene.velocity_scale, scene.nu, scene.nu > 0, cfl,
                        scene.gate_speed)

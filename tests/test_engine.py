@@ -273,12 +273,12 @@ def test_no_tension_clamps_the_solved_pressure_and_nothing_else():
     exactly that solution clamped at 0 (and its gradient moves the particles). Catches a clamp applied inside the solve
     (not ``max(p, 0)`` of the same solution), at the wrong sign, or only after the pressure gradient is taken (then no
     particle moves differently)."""
-    from jaxsph.simulate import default_cfl, setup
+    from jaxsph.simulate import setup
 
     from jaxsph.models import PAPER_SOURCE_AND_SURFACE
 
     scene = hydrostatic(width=0.2, depth=0.2, dr=0.02, nu=0.0)
-    _, _, dt = setup(scene, 1.0, 0.05, default_cfl(scene, **PAPER_SOURCE_AND_SURFACE))
+    _, _, dt = setup(scene, 1.0, 0.05, **PAPER_SOURCE_AND_SURFACE)
     P, params = scene.particles(), Params(1.2, 0.0)
     out = {}
     for tension in (True, False):
