@@ -22,8 +22,7 @@ __all__ = ["RunEstimate", "estimate", "particle_count", "available_memory", "gri
 MEMORY_BASE = 900e6
 #: peak resident memory per particle (particle arrays, neighbour lists and the compiled step's buffers) [bytes]
 MEMORY_PER_PARTICLE = 18e3
-#: measured cost of one step per particle of the default model (case 1 at dr = 0.003, benchmark ``models``:
-#: 6.3 us) [s]
+#: measured cost of one step per particle of the default model (benchmark ``models``; docs/performance.md) [s]
 SECONDS_PER_PARTICLE_STEP = 6.5e-6
 
 
