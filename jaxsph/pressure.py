@@ -275,7 +275,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
     if ext is not None:
         # the surface rows' part of diag(P^T L P), without the couplings between two surface rows
         e = ext.e
-        diag = diag + ext.scatter(e * (e * gather(a_sum, ext.rows)[:, None] - 2.0 * gather(a, ext.rows)))
+        diag = diag + ext.scatter(e * (e * gather(a_sum, ext.rows)[:, None] - 2.0 * ext.take(a)))
         b = b + ext.scatter(e * gather(jnp.broadcast_to(fold, b.shape) * b, ext.rows)[:, None])
     diag = jnp.where(active, diag, 1.0)
     b = jnp.where(active, b, 0.0)

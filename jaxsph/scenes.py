@@ -1,13 +1,17 @@
 """Scenes: a rectangular dam break (optionally behind a lifting gate), its laboratory presets (two fronts,
 one wall pressure), and a hydrostatic tank.
 
-Geometry (all lengths in m). The tank's inner faces are ``x = 0`` (left), ``x = L_eff`` (right) and
-``y = 0`` (bottom); the top is open. Particles sit on one square lattice of spacing ``dr``: fluid at
-``((i + 1/2) dr, (j + 1/2) dr)``, the wall row half a spacing outside each face and ``n_dummy`` rows of
-dummy particles behind it (two for the cubic spline at ``h = 1.2 dr``, as in the paper; as many as the
-kernel support needs otherwise). A dummy takes the pressure of the wall particle on its normal line
-(for the corner blocks: the corner wall particle). The gate of case 2 is a wall row at ``x = W + dr/2``
-with dummies behind it, lifted at ``gate_speed``.
+Geometry (all lengths in m). The tank's inner faces are ``x = 0`` (left), ``x = L`` (right) and
+``y = 0`` (bottom); the top is open. The fluid fills the ``W x H`` column exactly: ``nx x ny`` particles
+(``n_cols``, the nearest whole numbers of spacings) at ``((i + 1/2) dx, (j + 1/2) dy)`` with ``dx = W / nx``
+and ``dy = H / ny``, within half a spacing of ``dr`` wherever ``dr`` does not divide the column (a lattice of
+``floor(W / dr)`` columns of ``dr`` would start case 1 at dr = 0.003 with 1.4 % less width and water). The
+tank's lattice has the spacing ``L / nL`` along ``x`` and ``dr`` along ``y``: the wall row half a spacing
+outside each face and ``n_dummy`` rows of dummy particles behind it (two for the cubic spline at
+``h = 1.2 dr``, as in the paper; as many as the kernel support needs otherwise). A dummy takes the pressure of
+the wall particle on its normal line (for the corner blocks: the corner wall particle). The gate of case 2 is
+a wall row at ``x = W + dr/2`` with dummies behind it, lifted at ``gate_speed``. Each lattice's particles have
+the mass of eq. (9) on that lattice (``lattice_mass``).
 """
 
 from __future__ import annotations
@@ -121,18 +125,23 @@ class Scene:
 
     @property
     def n_cols(self) -> tuple[int, int]:
-        """Fluid lattice size ``(nx, ny)``: ``floor(W/dr)`` x ``floor(H/dr)``."""
-        return (math.floor(self.column[0] / self.dr + 1e-9), math.floor(self.column[1] / self.dr + 1e-9))
+        """Fluid lattice size ``(nx, ny)``: ``W / dr`` and ``H / dr`` rounded half up."""
+        return (_cells(self.column[0], self.dr), _cells(self.column[1], self.dr))
+
+    @property
+    def fluid_spacing(self) -> tuple[float, float]:
+        """``(dx, dy)`` of the fluid lattice: ``(W / nx, H / ny)`` [m] (``dr`` where it divides the side)."""
+        return tuple(_spacing(side, n, self.dr) for side, n in zip(self.column, self.n_cols))
 
     @property
     def tank_cells(self) -> tuple[int, int]:
-        """The tank in lattice cells: ``(round(L / dr), round(H_t / dr))``."""
-        return (round(self.tank[0] / self.dr), round(self.tank[1] / self.dr))
+        """The tank in lattice cells: ``L / dr`` and ``H_t / dr`` rounded half up."""
+        return (_cells(self.tank[0], self.dr), _cells(self.tank[1], self.dr))
 
     @property
     def length(self) -> float:
-        """Effective tank length ``L_eff`` (inner face of the right wall) on the lattice."""
-        return self.tank_cells[0] * self.dr
+        """The tank length ``L``: the inner face of the right wall [m]."""
+        return self.tank[0]
 
     @property
     def wall_top(self) -> float:
@@ -180,9 +189,17 @@ class Scene:
             kinds.append(kind_)
             moving.append(np.full(len(ij_), mov))
             offset += len(ij_)
-        ij = np.concatenate(sites)
-        pos = (ij + 0.5) * dr
-        return pos, np.concatenate(kinds).astype(np.int32), np.concatenate(owners), np.concatenate(moving)
+        return (np.concatenate(self._positions(sites)), np.concatenate(kinds).astype(np.int32),
+                np.concatenate(owners), np.concatenate(moving))
+
+    def _positions(self, sites):
+        """The ``(m, 2)`` positions [m] of the lattice sites of each part (fluid, tank, gate) of ``lattice``."""
+        dr, (dx, dy) = self.dr, self.fluid_spacing
+        spacing = [(dx, dy), (_spacing(self.tank[0], self.tank_cells[0], dr), dr)]
+        out = [(ij + 0.5) * np.asarray(d) for ij, d in zip(sites, spacing)]
+        if len(sites) > 2:  # the gate: spacing dr from the column's face
+            out.append(np.asarray([self.column[0] - self.n_cols[0] * dr, 0.0]) + (sites[2] + 0.5) * dr)
+        return out
 
     def counts(self) -> dict:
         """Particle counts by kind, and the paper's total for this preset and spacing (if any)."""
@@ -210,9 +227,9 @@ class Scene:
     def particles(self, h_ratio=None, capacity: int | None = None, dtype=None, kernel_weight=0.0) -> Particles:
         """The initial particles, padded to ``capacity`` rows (default: the live count).
 
-        Masses follow eq. (9), ``m = rho0 / sum_j W_ij``, with the sum over a complete lattice
-        neighbourhood (see ``lattice_mass``); ``h_ratio`` and a blended kernel's ``kernel_weight`` may be
-        traced values.
+        Masses follow eq. (9), ``m = rho0 / sum_j W_ij``, with the sum over a complete neighbourhood of each
+        particle's own lattice (fluid, tank or gate; see ``lattice_mass``); ``h_ratio`` and a blended kernel's
+        ``kernel_weight`` may be traced values.
         """
         pos, kind, owner, moving = self.lattice()
         m = len(pos)
@@ -222,7 +239,10 @@ class Scene:
         pad = n - m
         dtype = dtype or jnp.result_type(float)
         hr = self.h_ratio if h_ratio is None else h_ratio
-        mass = lattice_mass(Kernel(self.kernel, kernel_weight), hr, self.dr)
+        kernel = Kernel(self.kernel, kernel_weight)
+        tank = (_spacing(self.tank[0], self.tank_cells[0], self.dr), self.dr)
+        mass = jnp.where(kind == FLUID, lattice_mass(kernel, hr, self.dr, spacing=self.fluid_spacing),
+                         jnp.where(moving, lattice_mass(kernel, hr, self.dr), lattice_mass(kernel, hr, self.dr, spacing=tank)))
         vel = np.zeros((m, 2))
         if self.gate_speed is not None:
             vel[moving, 1] = self.gate_speed
@@ -231,7 +251,7 @@ class Scene:
             vel=jnp.asarray(np.concatenate([vel, np.zeros((pad, 2))]), dtype),
             rho=jnp.full((n,), 1000.0, dtype),
             p=jnp.zeros((n,), dtype),
-            mass=jnp.where(jnp.arange(n) < m, mass, 0.0).astype(dtype),
+            mass=jnp.concatenate([mass, jnp.zeros((pad,), mass.dtype)]).astype(dtype),
             kind=jnp.asarray(np.concatenate([kind, np.full(pad, PAD)]), jnp.int32),
             wall_of=jnp.asarray(np.concatenate([owner, np.full(pad, n)]), jnp.int32),
             moving=jnp.asarray(np.concatenate([moving, np.zeros(pad, bool)])),
@@ -239,12 +259,13 @@ class Scene:
         return P
 
 
-def lattice_mass(kernel: Kernel, h_ratio, dr: float, rho0: float = 1000.0):
-    """Eq. (9), ``m = rho0 / sum_j W(|r_i - r_j|, h)`` [kg/m], the sum over a complete square lattice.
+def lattice_mass(kernel: Kernel, h_ratio, dr: float, rho0: float = 1000.0, spacing=None):
+    """Eq. (9), ``m = rho0 / sum_j W(|r_i - r_j|, h)`` [kg/m], the sum over a complete lattice.
 
     Args:
         kernel: the kernel;  h_ratio: ``h / dr`` (may be traced: the mass follows it differentiably).
-        dr: lattice spacing [m];  rho0: rest density [kg/m^3].
+        dr: the particle spacing that sets ``h`` [m];  rho0: rest density [kg/m^3].
+        spacing: ``(dx, dy)`` of the lattice [m] (default: square, ``dr``).
 
     One mass for every particle, ``rho0 dr^2 (1 + O(h))``, so interior particles start exactly at
     ``rho0``. The paper's per-particle sum makes particles with a truncated support (surface, walls)
@@ -255,8 +276,19 @@ def lattice_mass(kernel: Kernel, h_ratio, dr: float, rho0: float = 1000.0):
     reach = math.ceil(kernel.support * 2.0 + 1)  # covers h_ratio up to 2
     k = np.arange(-reach, reach + 1)
     ox, oy = np.meshgrid(k, k)
-    r = jnp.asarray(np.hypot(ox, oy).ravel() * dr)
+    dx, dy = (dr, dr) if spacing is None else spacing
+    r = jnp.asarray(np.hypot(ox, oy).ravel() * dr if dx == dy == dr else np.hypot(ox * dx, oy * dy).ravel())
     return rho0 / jnp.sum(kernel.w(r, h))
+
+
+def _cells(side: float, dr: float) -> int:
+    """``side / dr`` rounded half up: the number of lattice cells along a side of ``side`` [m]."""
+    return max(1, math.floor(side / dr + 0.5 + 1e-9))
+
+
+def _spacing(side: float, cells: int, dr: float) -> float:
+    """``side / cells`` [m], or exactly ``dr`` where ``dr`` divides ``side`` (to round-off)."""
+    return dr if abs(side / dr - cells) < 1e-9 * cells else side / cells
 
 
 def dam_break(column=(0.146, 0.292), tank=(0.584, 0.3), dr=0.008, **kw) -> Scene:

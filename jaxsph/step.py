@@ -201,8 +201,9 @@ class StepInfo(eqx.Module):
         nonfinite: NaN/Inf in the new state;  nonfinite_what: bits 1 position, 2 velocity, 4 pressure.
         n_nonfinite: particles with a non-finite value.
         density_error_abs: ``max |rho* - rho0| / rho0`` over fluid particles off the free surface.
-        cell_overflow, neighbour_overflow, surface_overflow: which capacity ``overflow`` refers to (the last:
-            more surface particles than ``Grid.surface_rows``).
+        cell_overflow, neighbour_overflow, surface_overflow: which capacity ``overflow`` refers to (the second
+            also: a surface row with more donors than its ``surface.donor_slots``; the last: more surface particles
+            than ``Grid.surface_rows``).
         wall_stops: fluid particles stopped at a wall face in this step (``Physics.walls``).
     """
 
@@ -350,6 +351,8 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         bad_p = ~jnp.isfinite(p)
         bad = bad_pos | bad_vel | bad_p
         cell_ovf, nb_ovf, outside = nb.cell_overflow, nb.neighbour_overflow, nb.outside
+        if system.ext is not None:  # a surface row's donor slots are half the neighbour slots
+            nb_ovf = nb_ovf | system.ext.donor_overflow
         surface_ovf = jnp.zeros((), bool) if system.ext is None else system.ext.overflow
         if physics.viscous:  # a carried list's flags were reported before; OR-ing them again is free
             cell_ovf, nb_ovf = cell_ovf | nb_t.cell_overflow, nb_ovf | nb_t.neighbour_overflow

@@ -28,13 +28,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .operators import Pairs, gather
 from .particles import FLUID, WALL
 
-__all__ = ["SURFACES", "DELTA", "EDGE", "SurfaceRows", "free_surface", "extrapolation", "pressure_factor", "flat_weight",
+__all__ = ["SURFACES", "DELTA", "EDGE", "SurfaceRows", "free_surface", "extrapolation", "donor_slots", "pressure_factor", "flat_weight",
            "flat_gradient", "surface_factor"]
 
 #: the free-surface treatments (``step.Physics.surface``): the paper's (p = 0 on the surface particles,
@@ -63,21 +64,32 @@ def free_surface(pairs: Pairs, pos, rho, kind, rho0: float, beta: float, dr: flo
 class SurfaceRows(eqx.Module):
     """The surface rows of the PPE's prolongation, ``p_s = sum_j e_sj u_j``, stored for the surface particles only.
 
+    A row keeps ``d = donor_slots(k)`` of its particle's ``k`` neighbour slots: the donors lie below the surface,
+    about half of the support, and every product with ``P`` in CG costs ``S d``, not ``S k``.
+
     Attributes:
         rows: ``(S,)`` the particle of each row (``n`` for an unused row); ``S`` is the static capacity.
-        cols: ``(S, k)`` the neighbour in each slot of the row's particle (``n`` for an empty slot).
-        e: ``(S, k)`` the weights (zero on empty slots and on rows without donors, which keep p = 0).
+        slots: ``(S, d)`` the neighbour slot (in ``Pairs``) of each kept entry, the largest weights first.
+        cols: ``(S, d)`` the neighbour in each kept slot (``n`` for an empty one).
+        e: ``(S, d)`` the weights (zero on empty slots and on rows without donors, which keep p = 0).
         z: ``(S,)`` the tapered kernel weight of the ``weigh`` particles below each row's particle.
         overflow: more surface particles than rows (``S``); the rows beyond it are missing.
+        donor_overflow: a row with more donors than ``d`` slots (the smallest weights are missing).
         n: the number of particles (static).
     """
 
     rows: Int[Array, " S"]
-    cols: Int[Array, "S k"]
-    e: Float[Array, "S k"]
+    slots: Int[Array, "S d"]
+    cols: Int[Array, "S d"]
+    e: Float[Array, "S d"]
     z: Float[Array, " S"]
     overflow: Bool[Array, ""]
+    donor_overflow: Bool[Array, ""]
     n: int = eqx.field(static=True)
+
+    def take(self, v: Float[Array, "n k"]) -> Float[Array, "S d"]:
+        """A per-pair array ``v`` at each row's kept slots."""
+        return jnp.take_along_axis(gather(v, self.rows), self.slots, axis=1)
 
     def apply(self, own: Float[Array, " n"]) -> Float[Array, " n"]:
         """``own`` with each row's particle set to ``sum_j e_sj own_j`` (its entry in ``own`` must be 0)."""
@@ -136,7 +148,16 @@ def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, 
     e = jnp.where(has[:, None], w * delta / jnp.maximum(d, delta) / jnp.where(has, z, 1.0)[:, None], 0.0)
     if weigh is not None:
         z = jnp.sum(jnp.where(gather(weigh, cols), taper, 0.0), axis=1)
-    return SurfaceRows(rows, cols, e, z, jnp.sum(surface) > capacity, n)
+    e_kept, slots = lax.top_k(e, donor_slots(e.shape[1]))
+    cols = jnp.where(e_kept > 0, jnp.take_along_axis(cols, slots, axis=1), n)
+    many = jnp.any(jnp.sum(e > 0, axis=1) > slots.shape[1])
+    return SurfaceRows(rows, slots, cols, e_kept, z, jnp.sum(surface) > capacity, many, n)
+
+
+def donor_slots(k: int) -> int:
+    """The slots of a surface row (``SurfaceRows``) for ``k`` neighbour slots: half, rounded up (a flat lattice
+    surface has 8 donors among 20 neighbours for the cubic spline at ``h = 1.2 dr``)."""
+    return max(1, (k + 1) // 2)
 
 
 def flat_weight(kernel: Kernel, h, dr: float, delta: float = DELTA):

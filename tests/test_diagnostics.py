@@ -13,8 +13,9 @@ def test_front_and_level_of_the_initial_column():
     (half a spacing low) or at another fraction than 1/2, or a gauge beyond the column that is not dry."""
     s = koshizuka_oka(dr=0.004)
     P = s.particles()
-    W, H = s.n_cols[0] * s.dr, s.n_cols[1] * s.dr
-    assert abs(float(front(P.pos, P.kind, s.dr)) - W) < 1e-12
+    W, H = s.column
+    dx = s.fluid_spacing[0]  # the front is max x + dr / 2; the lattice's last column ends at W, dx / 2 outside it
+    assert abs(float(front(P.pos, P.kind, s.dr)) - W) <= 0.5 * abs(s.dr - dx) + 1e-12
     level = float(height_at(P.pos, P.kind, 0.5 * s.dr, s.dr, 0.5))
     assert abs(level - H) <= 0.25 * s.dr + 1e-9  # the sampling step
     assert float(height_at(P.pos, P.kind, 0.3, s.dr, 0.5)) == 0.0  # dry gauge

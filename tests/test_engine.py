@@ -33,6 +33,40 @@ def test_scene_physics_are_defaults_the_caller_overrides():
         hydrostatic(dr=0.02, physics=("source", "density"))
 
 
+@pytest.mark.parametrize("dr", [0.003, 0.008])
+def test_the_lattice_fills_the_column_and_the_tank(dr):
+    """Case 1 at spacings that do not divide its 0.146 x 0.292 m column or its 0.584 m tank: the fluid lattice's
+    front, top and area are the column's, the walls' rows lie half a spacing outside the tank's faces, and a fluid
+    particle with a complete support has the rest density by summation. Catches a lattice of ``floor(W / dr)``
+    columns of ``dr`` (1.4 % narrower at 0.003), the tank rounded to whole spacings or a mass from the ``dr``
+    lattice (0.3 % off)."""
+    from jaxsph.particles import WALL
+    from jaxsph.operators import density, make_pairs
+    from jaxsph.neighbours import build_neighbours
+    from jaxsph.step import kernel_and_h
+
+    scene = koshizuka_oka(dr=dr)
+    W, H = scene.column
+    (dx, dy), (nx, ny) = scene.fluid_spacing, scene.n_cols
+    P = scene.particles()
+    pos, kind = np.asarray(P.pos), np.asarray(P.kind)
+    fl = kind == FLUID
+    assert abs(pos[fl, 0].max() + dx / 2 - W) < 1e-12 and abs(pos[fl, 1].max() + dy / 2 - H) < 1e-12
+    assert fl.sum() * dx * dy == pytest.approx(W * H, rel=1e-12)
+    assert max(abs(dx / dr - 1), abs(dy / dr - 1)) <= 0.5 / min(nx, ny) + 1e-12
+    walls = pos[kind == WALL]
+    L = scene.tank[0]
+    assert np.all((walls[:, 0] < 0) | (walls[:, 0] > L) | (walls[:, 1] < 0))
+    assert walls[:, 0].max() == pytest.approx(L + 0.5 * (L / scene.tank_cells[0]), abs=1e-12)
+    physics = physics_for(scene)
+    kernel, h, radius = kernel_and_h(physics, Params(h_ratio=scene.h_ratio, nu=scene.nu))
+    grid = scene.grid()
+    pairs = make_pairs(P.pos, build_neighbours(P.pos, P.mask, radius, grid), kernel, h)
+    rho = np.asarray(density(pairs, P.mass))
+    centre = np.argmin(np.where(fl, np.hypot(pos[:, 0] - W / 2, pos[:, 1] - H / 2), np.inf))
+    assert rho[centre] == pytest.approx(RHO, rel=1e-9)
+
+
 def test_short_dam_break_stays_in_tank():
     """A 0.15 s dam break: no particle changes kind, leaves the tank, is removed or is stopped by the wall guard, every
     CG solve converges and the column collapses. Catches wall pressure too weak to hold the fluid (it crosses a wall
@@ -182,7 +216,7 @@ def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():
     s = err.value.result.summary()
     assert s["completed"] is False and any("non-finite" in n for n in s["notes"])
     # the first step is already non-finite: the result keeps the initial frame, and only it
-    assert s["t"] == [0.0] and s["front"] == [pytest.approx(scene.n_cols[0] * scene.dr)]
+    assert s["t"] == [0.0] and s["front"] == [pytest.approx(scene.column[0])]
 
 
 @pytest.mark.parametrize("source", ["density", "continuity"])
