@@ -135,7 +135,10 @@ def write(result: dict) -> None:
                                       ("pressure RMS %", lambda r: f"{100 * r['pressure_rms']:.2f}"),
                                       ("run s", lambda r: f"{r['run_s']:.0f}")])
     lines += ["", "## Dam breaks", "",
-              "Energy gain: % of the initial potential energy (bound 0.1 %). Front MRE over the data points after t = 0.",
+              "Energy gain: % of the initial potential energy (bound 0.1 %). Front MRE over the data points after t = 0. "
+              "The lattice fills the column exactly (`scenes.Scene.n_cols`); the `paper-no-tension` rows are the "
+              "former defaults on the same lattice (their 10.57 % at 0.008 and 11.54 % at 0.003 were measured on a "
+              "lattice of floor(W / dr) columns, 1.4 % narrower at 0.003).",
               ""]
     main = {"koshizuka-oka": "koshizuka_oka_1996_front_pysph.csv", "cruchaga": "cruchaga_2007_front_ethersph.csv"}
     lines += _table(result["dams"], [
