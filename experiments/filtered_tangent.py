@@ -59,8 +59,9 @@ def _smooth(pairs, fluid, v, passes):
     return jnp.where(fluid[:, None] if v.ndim == 2 else fluid, v, 0.0)
 
 
-def tangent_fronts(model, passes: int):
-    """``(front (F,), dfront/dz (F, 3))`` along the run at ``Z0``, the tangent smoothed ``passes`` times a frame."""
+def tangent_fronts(model, passes: int, every: int = 1):
+    """``(front (F,), dfront/dz (F, 3))`` along the run at ``Z0``, the tangent smoothed ``passes`` times after
+    every ``every``-th frame."""
     step = make_step(model.physics, model.grid, model.dt)
     dr = model.scene.dr
 
@@ -69,7 +70,7 @@ def tangent_fronts(model, passes: int):
         P0 = model.scene.particles(p.h_ratio, model.capacity, None, p.kernel_weight)
         return with_neighbours(State(P0, jnp.zeros(())), model.physics, model.grid, p)
 
-    def frame(carry, _):
+    def frame(carry, k):
         state, tangent = carry
 
         def f(fields, z):
@@ -87,7 +88,8 @@ def tangent_fronts(model, passes: int):
         pairs = make_pairs(P.pos, build_neighbours(P.pos, P.mask, radius, model.grid), kernel, h)
         fl = P.kind == FLUID
         pos_t, vel_t, rho_t, mass_t = t_new
-        sm = jax.vmap(lambda v: _smooth(pairs, fl, v, passes))
+        due = (k + 1) % every == 0
+        sm = jax.vmap(lambda v: jnp.where(due, _smooth(pairs, fl, v, passes), v))
         t_new = (sm(pos_t), sm(vel_t), sm(rho_t), mass_t)
         dfront = jax.vmap(lambda t: jax.jvp(lambda x: smooth_front(x, P.kind, dr), (P.pos,), (t,))[1])(t_new[0])
         return (new, t_new), (smooth_front(P.pos, P.kind, dr), dfront)
@@ -96,7 +98,7 @@ def tangent_fronts(model, passes: int):
     def run():
         s0 = start(Z0)
         t0 = jax.vmap(lambda t: jax.jvp(lambda z: _fields(start(z).particles), (Z0,), (t,))[1])(jnp.eye(3))
-        _, (fronts, dfronts) = jax.lax.scan(frame, (s0, t0), None, length=len(model.t) - 1)
+        _, (fronts, dfronts) = jax.lax.scan(frame, (s0, t0), jnp.arange(len(model.t) - 1))
         f0 = smooth_front(s0.particles.pos, s0.particles.kind, dr)
         return jnp.concatenate([f0[None], fronts]), jnp.concatenate([jnp.zeros((1, 3)), dfronts])
 
@@ -108,7 +110,12 @@ def main():
     ap.add_argument("--dr", type=float, default=0.008)
     ap.add_argument("--t-end", type=float, default=0.42)
     ap.add_argument("--passes", default="0,1,2", help="smoothing passes per frame to compare")
+    ap.add_argument("--every", type=int, default=1, help="smooth after every N-th frame only")
+    ap.add_argument("--at", default="1.2,-6,0.5", help="the point z = h_ratio,log10 nu,kernel_weight")
+    ap.add_argument("--out", default=os.path.join(OUT, "filtered_tangent.json"))
     args = ap.parse_args()
+    global Z0
+    Z0 = jnp.array([float(v) for v in args.at.split(",")])
     scene = koshizuka_oka(dr=args.dr, kernel="cubic+wendland")
     model = front_model(scene, args.t_end, tol=1e-8)
     loss = front_loss(model, "ko1996_front_pysph")
@@ -117,7 +124,7 @@ def main():
     rows = []
     for passes in (int(p) for p in args.passes.split(",")):
         t0 = time.perf_counter()
-        fronts, dfronts = tangent_fronts(model, passes)
+        fronts, dfronts = tangent_fronts(model, passes, args.every)
         dloss = jax.grad(lambda f: _front_loss_of(model, f))(fronts)
         g = np.asarray(dloss @ dfronts)
         gs, fs = g * STEPS, fd * STEPS
@@ -125,9 +132,10 @@ def main():
         rows.append({"passes": passes, "gradient": dict(zip(NAMES, map(float, g))), "cosine": cos,
                      "run_s": time.perf_counter() - t0})
         print(f"passes {passes}: gradient {g}, FD {fd}, cosine {cos:.3f}", flush=True)
-    out = {"dr": args.dr, "t_end": args.t_end, "steps": (len(model.t) - 1) * model.n_sub, "parameters": NAMES,
+    out = {"dr": args.dr, "t_end": args.t_end, "every": args.every, "at": dict(zip(NAMES, map(float, Z0))),
+           "steps": (len(model.t) - 1) * model.n_sub, "parameters": NAMES,
            "fd_step": dict(zip(NAMES, map(float, STEPS))), "fd": dict(zip(NAMES, map(float, fd))), "rows": rows}
-    with open(os.path.join(OUT, "filtered_tangent.json"), "w") as f:
+    with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
 
 
