@@ -134,6 +134,11 @@ class Scene:
         return tuple(_spacing(side, n, self.dr) for side, n in zip(self.column, self.n_cols))
 
     @property
+    def tank_spacing(self) -> tuple[float, float]:
+        """``(L / nL, dr)``: the spacing of the tank's lattice (walls and dummies) [m]."""
+        return (_spacing(self.tank[0], self.tank_cells[0], self.dr), self.dr)
+
+    @property
     def tank_cells(self) -> tuple[int, int]:
         """The tank in lattice cells: ``L / dr`` and ``H_t / dr`` rounded half up."""
         return (_cells(self.tank[0], self.dr), _cells(self.tank[1], self.dr))
@@ -194,9 +199,8 @@ class Scene:
 
     def _positions(self, sites):
         """The ``(m, 2)`` positions [m] of the lattice sites of each part (fluid, tank, gate) of ``lattice``."""
-        dr, (dx, dy) = self.dr, self.fluid_spacing
-        spacing = [(dx, dy), (_spacing(self.tank[0], self.tank_cells[0], dr), dr)]
-        out = [(ij + 0.5) * np.asarray(d) for ij, d in zip(sites, spacing)]
+        dr = self.dr
+        out = [(ij + 0.5) * np.asarray(d) for ij, d in zip(sites, (self.fluid_spacing, self.tank_spacing))]
         if len(sites) > 2:  # the gate: spacing dr from the column's face
             out.append(np.asarray([self.column[0] - self.n_cols[0] * dr, 0.0]) + (sites[2] + 0.5) * dr)
         return out
@@ -240,9 +244,9 @@ class Scene:
         dtype = dtype or jnp.result_type(float)
         hr = self.h_ratio if h_ratio is None else h_ratio
         kernel = Kernel(self.kernel, kernel_weight)
-        tank = (_spacing(self.tank[0], self.tank_cells[0], self.dr), self.dr)
-        mass = jnp.where(kind == FLUID, lattice_mass(kernel, hr, self.dr, spacing=self.fluid_spacing),
-                         jnp.where(moving, lattice_mass(kernel, hr, self.dr), lattice_mass(kernel, hr, self.dr, spacing=tank)))
+        fluid, gate, tank = (lattice_mass(kernel, hr, self.dr, spacing=d)
+                             for d in (self.fluid_spacing, None, self.tank_spacing))
+        mass = jnp.where(kind == FLUID, fluid, jnp.where(moving, gate, tank))
         vel = np.zeros((m, 2))
         if self.gate_speed is not None:
             vel[moving, 1] = self.gate_speed
@@ -267,7 +271,7 @@ def lattice_mass(kernel: Kernel, h_ratio, dr: float, rho0: float = 1000.0, spaci
         dr: the particle spacing that sets ``h`` [m];  rho0: rest density [kg/m^3].
         spacing: ``(dx, dy)`` of the lattice [m] (default: square, ``dr``).
 
-    One mass for every particle, ``rho0 dr^2 (1 + O(h))``, so interior particles start exactly at
+    One mass for every particle of the lattice, ``rho0 dx dy (1 + O(h))``, so interior particles start exactly at
     ``rho0``. The paper's per-particle sum makes particles with a truncated support (surface, walls)
     heavier and the rows beneath them over-dense at t = 0, which the PPE answers with a spurious pressure
     pulse (docs/decisions.md).
