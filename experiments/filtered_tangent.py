@@ -8,7 +8,7 @@ damps the particle-scale components of the tangent, which grow exponentially in 
 and keeps the large-scale response. With ``passes = 0`` this is the exact forward-mode derivative.
 
 The parameters are ``z = (h_ratio, log10 nu, kernel_weight)`` of the cubic/Wendland blend. The loss is
-``calibrate.front_loss`` (the soft front's mean squared relative error against the case-1 data). The gradient
+``calibrate.front_error`` of the soft front (its mean squared relative error against the case-1 data). The gradient
 ``sum_k dL/dfront_k dfront_k/dz`` is compared with central differences of the full-run loss with the large
 steps ``STEPS``: the cosine is taken with each parameter in units of its step. Writes
 ``experiments/results/filtered_tangent.json``.
@@ -28,7 +28,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxsph import koshizuka_oka  # noqa: E402
-from jaxsph.calibrate import front_loss, front_model, smooth_front  # noqa: E402
+from jaxsph.calibrate import front_error, front_model, smooth_front  # noqa: E402
 from jaxsph.neighbours import build_neighbours  # noqa: E402
 from jaxsph.operators import gather, make_pairs  # noqa: E402
 from jaxsph.particles import FLUID  # noqa: E402
@@ -36,7 +36,6 @@ from jaxsph.simulate import rollout  # noqa: E402
 from jaxsph.step import Params, State, kernel_and_h, make_step, with_neighbours  # noqa: E402
 
 OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
-Z0 = jnp.array([1.2, -6.0, 0.5])
 STEPS = np.array([0.05, 0.5, 0.1])
 NAMES = ("h_ratio", "log10_nu", "kernel_weight")
 
@@ -59,8 +58,8 @@ def _smooth(pairs, fluid, v, passes):
     return jnp.where(fluid[:, None] if v.ndim == 2 else fluid, v, 0.0)
 
 
-def tangent_fronts(model, passes: int, every: int = 1):
-    """``(front (F,), dfront/dz (F, 3))`` along the run at ``Z0``, the tangent smoothed ``passes`` times after
+def tangent_fronts(model, z0, passes: int, every: int = 1):
+    """``(front (F,), dfront/dz (F, 3))`` along the run at ``z0``, the tangent smoothed ``passes`` times after
     every ``every``-th frame."""
     step = make_step(model.physics, model.grid, model.dt)
     dr = model.scene.dr
@@ -79,12 +78,12 @@ def tangent_fronts(model, passes: int, every: int = 1):
             return _fields(new.particles), new
 
         def one(t_fields, t_z):
-            _, t_new, new = jax.jvp(f, (_fields(state.particles), Z0), (t_fields, t_z), has_aux=True)
+            _, t_new, new = jax.jvp(f, (_fields(state.particles), z0), (t_fields, t_z), has_aux=True)
             return t_new, new
 
         t_new, new = jax.vmap(one, out_axes=(0, None))(tangent, jnp.eye(3))
         P = new.particles
-        kernel, h, radius = kernel_and_h(model.physics, to_params(Z0))
+        kernel, h, radius = kernel_and_h(model.physics, to_params(z0))
         pairs = make_pairs(P.pos, build_neighbours(P.pos, P.mask, radius, model.grid), kernel, h)
         fl = P.kind == FLUID
         pos_t, vel_t, rho_t, mass_t = t_new
@@ -96,8 +95,8 @@ def tangent_fronts(model, passes: int, every: int = 1):
 
     @jax.jit
     def run():
-        s0 = start(Z0)
-        t0 = jax.vmap(lambda t: jax.jvp(lambda z: _fields(start(z).particles), (Z0,), (t,))[1])(jnp.eye(3))
+        s0 = start(z0)
+        t0 = jax.vmap(lambda t: jax.jvp(lambda z: _fields(start(z).particles), (z0,), (t,))[1])(jnp.eye(3))
         _, (fronts, dfronts) = jax.lax.scan(frame, (s0, t0), jnp.arange(len(model.t) - 1))
         f0 = smooth_front(s0.particles.pos, s0.particles.kind, dr)
         return jnp.concatenate([f0[None], fronts]), jnp.concatenate([jnp.zeros((1, 3)), dfronts])
@@ -114,42 +113,28 @@ def main():
     ap.add_argument("--at", default="1.2,-6,0.5", help="the point z = h_ratio,log10 nu,kernel_weight")
     ap.add_argument("--out", default=os.path.join(OUT, "filtered_tangent.json"))
     args = ap.parse_args()
-    global Z0
-    Z0 = jnp.array([float(v) for v in args.at.split(",")])
+    z0 = jnp.array([float(v) for v in args.at.split(",")])
     scene = koshizuka_oka(dr=args.dr, kernel="cubic+wendland")
     model = front_model(scene, args.t_end, tol=1e-8)
-    loss = front_loss(model, "ko1996_front_pysph")
-    lossz = jax.jit(lambda z: loss(to_params(z))[0])
-    fd = np.array([float((lossz(Z0 + e) - lossz(Z0 - e)) / (2 * s)) for s, e in zip(STEPS, np.diag(STEPS))])
+    error = front_error(model, "ko1996_front_pysph")
+    lossz = jax.jit(lambda z: error(model(to_params(z))[0]))
+    fd = np.array([float((lossz(z0 + e) - lossz(z0 - e)) / (2 * s)) for s, e in zip(STEPS, np.diag(STEPS))])
     rows = []
     for passes in (int(p) for p in args.passes.split(",")):
         t0 = time.perf_counter()
-        fronts, dfronts = tangent_fronts(model, passes, args.every)
-        dloss = jax.grad(lambda f: _front_loss_of(model, f))(fronts)
+        fronts, dfronts = tangent_fronts(model, z0, passes, args.every)
+        dloss = jax.grad(error)(fronts)
         g = np.asarray(dloss @ dfronts)
         gs, fs = g * STEPS, fd * STEPS
         cos = float(gs @ fs / (np.linalg.norm(gs) * np.linalg.norm(fs)))
         rows.append({"passes": passes, "gradient": dict(zip(NAMES, map(float, g))), "cosine": cos,
                      "run_s": time.perf_counter() - t0})
         print(f"passes {passes}: gradient {g}, FD {fd}, cosine {cos:.3f}", flush=True)
-    out = {"dr": args.dr, "t_end": args.t_end, "every": args.every, "at": dict(zip(NAMES, map(float, Z0))),
+    out = {"dr": args.dr, "t_end": args.t_end, "every": args.every, "at": dict(zip(NAMES, map(float, z0))),
            "steps": (len(model.t) - 1) * model.n_sub, "parameters": NAMES,
            "fd_step": dict(zip(NAMES, map(float, STEPS))), "fd": dict(zip(NAMES, map(float, fd))), "rows": rows}
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
-
-
-def _front_loss_of(model, front):
-    """``calibrate.front_loss``'s value for a given front series (frames of ``model``)."""
-    from jaxsph.diagnostics import DATASETS
-
-    d = DATASETS["ko1996_front_pysph"]
-    W, H = model.scene.column
-    td, V = d.measured(W, H, model.t[-1])
-    nz = np.abs(V) > 1e-12
-    td, V = jnp.asarray(td[nz]), jnp.asarray(V[nz])
-    sim = d.normalise(jnp.interp(td, jnp.asarray(model.t), front), W, H)
-    return jnp.mean(((sim - V) / V) ** 2)
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ from .particles import FLUID
 from .simulate import rollout
 from .step import Params, State, make_step, with_neighbours
 
-__all__ = ["smooth_front", "FrontModel", "front_model", "front_loss", "calibrate", "main"]
+__all__ = ["smooth_front", "FrontModel", "front_model", "front_error", "front_loss", "calibrate", "main"]
 
 
 def smooth_front(pos, kind, dr: float, tau: float | None = None):
@@ -121,8 +121,8 @@ def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float | None = 
     return FrontModel(t, dt, n_sub, scene, physics, grid, scene.counts()["total"], checkpoint)
 
 
-def front_loss(model: FrontModel, dataset_key: str):
-    """``params -> (loss, info)``: mean squared relative error of the front against a data file,
+def front_error(model: FrontModel, dataset_key: str):
+    """``front -> error``: mean squared relative error of a front series at ``model.t`` against a data file,
     ``mean(((x_sim - x_exp) / x_exp)^2)`` over the measured data points inside the run
     (``Dataset.measured``; in the file's units), the smooth counterpart of the MRE (eq. 20)."""
     d = DATASETS[dataset_key]
@@ -132,10 +132,20 @@ def front_loss(model: FrontModel, dataset_key: str):
     td, V = jnp.asarray(td[nz]), jnp.asarray(V[nz])
     t = jnp.asarray(model.t)
 
+    def error(front):
+        sim = d.normalise(jnp.interp(td, t, front), W, H)
+        return jnp.mean(((sim - V) / V) ** 2)
+
+    return error
+
+
+def front_loss(model: FrontModel, dataset_key: str):
+    """``params -> (loss, info)``: ``front_error`` of the model's front at ``params``."""
+    error = front_error(model, dataset_key)
+
     def loss(params):
         front, info = model(params)
-        sim = d.normalise(jnp.interp(td, t, front), W, H)
-        return jnp.mean(((sim - V) / V) ** 2), info
+        return error(front), info
 
     return loss
 
