@@ -3,8 +3,9 @@
 1. the gradient cost: forward and gradient time (medians) and peak memory of a 1,000-step rollout of
    case 1 at dr = 0.008 (``--cost-only`` for just this);
 2. gradient against rollout length (AD vs central differences, figure ``gradient_vs_length.png``);
-3. the calibration itself (``jaxsph calibrate``): Adam on h_ratio and the cubic/Wendland blend weight
-   against the PySPH digitization of Koshizuka & Oka, evaluated on held-back runs.
+3. the calibration itself (``jaxsph calibrate``): Adam on the gate speed, the viscosity and the cubic/Wendland
+   blend weight through the full run against the PySPH digitization of Koshizuka & Oka, with its
+   Latin-hypercube baseline and its transfer to runs it did not see.
 
 Writes ``experiments/results/calibration.json``, ``gradient_cost.json``, ``gradient_vs_length.json``
 and the figure.

@@ -1,7 +1,7 @@
 """jaxsph: differentiable incompressible SPH (ISPH) in JAX.
 
 The public API; the code lives in one module per concept (kernels, neighbours, operators, pressure,
-surface, step, scenes, models, simulate, probes, diagnostics, plotting, cli).
+surface, step, scenes, models, simulate, sweep, probes, diagnostics, calibrate, plotting, cli).
 """
 
 from . import _xla  # noqa: F401  (XLA:CPU flags; must run before jax creates its backend)
@@ -24,5 +24,6 @@ from .simulate import rollout as rollout
 from .simulate import simulate as simulate
 from .step import Params as Params, Physics as Physics, State as State, StepInfo as StepInfo
 from .step import make_step as make_step, time_step as time_step, with_neighbours as with_neighbours
+from .sweep import sweep as sweep
 
 __version__ = "0.1.0"

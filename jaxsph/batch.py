@@ -1,18 +1,20 @@
-"""Several particle spacings in one compiled call (``jax.vmap``).
+"""Several particle spacings in one compiled call (``jax.vmap`` over a member axis sharded over the devices).
 
 Scenes of one case at different spacings have different particle counts and smoothing lengths. They
 are run as one batch by
 
 - padding every scene's particles to a common capacity (padding rows take part in nothing);
-- one neighbour grid for all: cells as wide as the coarsest spacing's kernel support, capacities for
-  the finest spacing's particle density;
+- one neighbour grid for all, in lattice units: each member's search reads its positions over its own ``dr``
+  (``step.Params.length_unit``), so every member has the same cells (the kernel support in spacings) and the
+  same neighbour counts (``lattice_grid``);
 - one time step, the finest spacing's (coarser members are then run at a smaller Courant number than
   they would be alone);
 - the smoothing length as data: the step computes ``h = h_ratio * dr_ref`` with ``dr_ref`` the finest
   spacing, so member ``k`` gets ``h_ratio * dr_k / dr_ref``; masses (eq. 9) come from each scene.
 
-``run_spacings(..., batched=False)`` runs the same members one after the other with the same grid and
-time step: the batched result equals it to round-off (tested).
+The member axis is sharded over every available device (``sweep.Members``), so several GPUs (or hosts) each run
+their share of the spacings in the same call. ``run_spacings(..., batched=False)`` runs the same members one
+after the other with the same grid and time step: the batched result equals it to round-off (tested).
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .neighbours import make_grid
+from .neighbours import Grid, make_grid
 from .simulate import diagnostics, physics_for, rollout, setup
 from .step import Params, State, make_step, with_neighbours
+from .sweep import Members
 
 __all__ = ["BatchResult", "run_spacings"]
 
@@ -62,6 +65,17 @@ class BatchResult:
         return out
 
 
+def lattice_grid(scenes, t_end: float) -> Grid:
+    """One neighbour grid for every scene in its own lattice units (lengths over its ``dr``): the union of their
+    grids, with cells of ``support * h_ratio`` lattice spacings and the capacities of one lattice, which every
+    member shares (``step.Params.length_unit``)."""
+    grids = [s.grid(t_end) for s in scenes]
+    lo = np.min([np.asarray(g.origin) / s.dr for g, s in zip(grids, scenes)], axis=0)
+    hi = np.max([(np.asarray(g.origin) + g.cell * np.asarray(g.shape)) / s.dr for g, s in zip(grids, scenes)], axis=0)
+    cell = max(g.cell / s.dr for g, s in zip(grids, scenes))
+    return make_grid(lo, hi, cell, 1.0)
+
+
 def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float | None = None, batched: bool = True,
                  progress: bool = False, **physics_kw) -> BatchResult:
     """Run ``scene_fn(dr=d)`` for every ``d`` in ``drs`` to ``t_end``, batched with ``jax.vmap`` (or one
@@ -72,18 +86,15 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
         raise ValueError(f"drs: need at least one positive spacing, got {drs!r}")
     scenes = [scene_fn(dr=d) for d in drs]
     fine = scenes[int(np.argmin(drs))]
-    coarse = scenes[int(np.argmax(drs))]
     n_frames, n_sub, dt = setup(fine, t_end, dt_out, cfl, **physics_kw)
     cap = max(s.counts()["total"] for s in scenes)
-    g = coarse.grid(t_end)
-    hi = tuple(o + g.cell * n for o, n in zip(g.origin, g.shape))
-    grid = make_grid(g.origin, hi, g.cell, fine.dr)
+    grid = lattice_grid(scenes, t_end)
     # the wall guard's lines differ from member to member (each spacing has its own wall rows), and
     # Physics is shared: batched runs go without it (``step.Physics.walls``)
     physics = physics_for(fine, **{"walls": None, **physics_kw})
     step = make_step(physics, grid, dt)
-    params = [Params(s.h_ratio * s.dr / fine.dr, s.nu) for s in scenes]
-    states = [with_neighbours(State(s.particles(s.h_ratio, cap), jnp.zeros(())), physics, grid, p)
+    params = [Params(s.h_ratio * s.dr / fine.dr, s.nu, s.kernel_weight, length_unit=s.dr) for s in scenes]
+    states = [with_neighbours(State(s.particles(s.h_ratio, cap, None, s.kernel_weight), jnp.zeros(())), physics, grid, p)
               for s, p in zip(scenes, params)]
 
     def frame(state, p):
@@ -92,8 +103,8 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
 
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     t0 = time.perf_counter()
-    if batched:
-        members = [(stack(states), stack(params))]
+    if batched:  # the member axis sharded over every device (padded to a multiple of their count)
+        members = [Members(len(scenes)).put((stack(states), stack(params)))]
         fn = jax.jit(jax.vmap(frame)).lower(*members[0]).compile()
     else:
         members = list(zip(states, params))

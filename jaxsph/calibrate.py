@@ -1,31 +1,28 @@
 """Differentiable rollouts and calibration against measured surge fronts (``jaxsph calibrate``).
 
-The forward model is the same pure step as ``simulate`` (``step.make_step``), rolled out by
-``lax.scan`` over frames, each frame a checkpointed (``jax.checkpoint``) scan over its steps, so that
-reverse mode stores one state per frame and recomputes the steps inside a frame: memory grows with the
-number of frames, not with the number of steps times their neighbour lists.
+The forward model is the same pure step as ``simulate`` (``step.make_step``), rolled out by ``lax.scan`` over
+frames, each frame a checkpointed (``jax.checkpoint``) scan over its steps: reverse mode stores one state per
+frame and recomputes the steps inside it.
 
-What the gradient sees, deliberately:
+What the gradient sees:
 
-- the PPE solve is differentiated implicitly (``lax.custom_linear_solve``, ``symmetric=True``): one
-  adjoint CG solve with the same SPD operator, never through the CG iterations;
-- cell assignment and neighbour lists are integer-valued: no gradient flows through them, which is
-  exact, because the kernel and its derivative vanish at the support radius (a pair entering or leaving
-  the list contributes zero);
-- the free-surface flag ``rho* < beta rho0`` is a step function: its derivative is zero almost
-  everywhere, and a particle that switches between ``theta`` and ``theta + d theta`` makes the loss
-  jump. Over short rollouts this does not happen for small parameter changes; over long, splashing
-  rollouts switches accumulate and the gradient stops predicting finite differences
-  (``gradient_vs_length``, run by ``experiments/calibrate.py``, draws this);
-- the front is a *soft* maximum of the fluid particles' x (``smooth_front``): the hard maximum has
-  a gradient through one particle only and jumps whenever the leading particle changes; the soft
-  maximum is continuous in time and in the parameters, and differs from the hard one by less than
-  the spacing.
+- the PPE solve is differentiated implicitly (``lax.custom_linear_solve``): one adjoint CG solve per step;
+- neighbour lists are integer-valued and carry no gradient, which is exact because the kernel vanishes at
+  the support radius;
+- the front is a soft maximum of the fluid's x (``smooth_front``), continuous in time and in the parameters;
+- the exact derivative of a particle flow grows exponentially with the rollout (particle-scale chaos, surface
+  switches): on case 1 it predicts finite differences over about 100 steps. The fit therefore uses a
+  *low-passed* derivative (``low_pass``): after every frame the tangent of the fluid's positions, velocities
+  and densities (in reverse mode, its transpose on the adjoint) is replaced by its kernel-weighted linear fit
+  over the support. That removes the particle-scale, exponentially growing part and keeps the flow-scale
+  response; the forward run is unchanged bit for bit. It is checked against central differences of the
+  full-run loss with steps of a fifth of each parameter's box (``gradient_check``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -38,9 +35,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .diagnostics import DATASETS
+from .kernels import Kernel
+from .neighbours import build_neighbours
+from .operators import gather, make_pairs
 from .particles import FLUID
 from .simulate import rollout
-from .step import Params, State, make_step, with_neighbours
+from .step import Params, State, kernel_and_h, make_step, with_neighbours
+from .sweep import sweep
 
 __all__ = ["smooth_front", "FrontModel", "front_model", "front_error", "front_loss", "calibrate", "main"]
 
@@ -57,10 +58,50 @@ def smooth_front(pos, kind, dr: float, tau: float | None = None):
     return jnp.sum(jnp.where(kind == FLUID, w * pos[:, 0], 0.0)) + 0.5 * dr
 
 
+def low_pass(particles, radius, grid):
+    """``particles`` unchanged in value, with the derivative of the fluid's ``pos``, ``vel`` and ``rho`` replaced
+    by a kernel-weighted least-squares fit over the fluid neighbours: ``d v_i <- sum_j c_ij d v_j`` (self
+    included), the value at ``r_i`` of the plane ``a + b . (r - r_i)`` that fits the neighbours' ``d v_j`` with the
+    weights ``W_ij``. A filter on the tangent, and by transposition on the adjoint: it passes fields that vary
+    linearly over the support unchanged and damps the particle-scale rest. A ridge of ``RIDGE`` on the slope keeps
+    the fit defined at a thin tip (it then tends to the Shepard average ``sum_j W_ij d v_j / sum_j W_ij``).
+
+    The value is ``sg(v) + S v - sg(S v)`` (``sg``: ``lax.stop_gradient``), ``v`` exactly in the forward pass, so a
+    filtered model runs the same trajectory as ``simulate``. Walls, dummies and a gate keep their exact
+    derivative; the weights come from the stopped positions and support.
+    """
+    P, radius = jax.lax.stop_gradient((particles, radius))
+    fluid = P.kind == FLUID
+    kernel = Kernel("cubic")
+    pairs = make_pairs(P.pos, build_neighbours(P.pos, P.mask, radius, grid), kernel, radius / kernel.support)
+    w = jnp.where(pairs.valid & gather(fluid, pairs.idx), pairs.w, 0.0)
+    e1 = jnp.eye(3, dtype=w.dtype)[0]
+    p = jnp.concatenate([jnp.ones(w.shape + (1,), w.dtype), -pairs.rij / pairs.h], axis=-1)  # (n, k, 3): 1, r_j - r_i
+    M = (jnp.einsum("ik,ika,ikb->iab", w, p, p) + pairs.w0 * jnp.outer(e1, e1)
+         + RIDGE * (pairs.w0 + jnp.sum(w, axis=1))[:, None, None] * jnp.diag(1.0 - e1))
+    r = jnp.linalg.solve(M, jnp.broadcast_to(e1, w.shape[:1] + (3,))[..., None])[..., 0]  # M r = e1 (M symmetric)
+    c_self, c = pairs.w0 * r[:, 0], w * jnp.einsum("ika,ia->ik", p, r)
+
+    def filtered(v):
+        shape = (-1,) + (1,) * (v.ndim - 1)
+        sv = jnp.where(fluid.reshape(shape), c_self.reshape(shape) * v + jnp.einsum("ik,ik...->i...", c,
+                                                                                    gather(v, pairs.idx)), v)
+        return jax.lax.stop_gradient(v) + (sv - jax.lax.stop_gradient(sv))
+
+    return eqx.tree_at(lambda q: (q.pos, q.vel, q.rho), particles,
+                       tuple(filtered(v) for v in (particles.pos, particles.vel, particles.rho)))
+
+
+#: the ridge on the slope of ``low_pass``'s fit, relative to the weights' sum (offsets in units of h)
+RIDGE = 0.05
+
+
 class FrontModel(eqx.Module):
     """A pure ``params -> (front per frame, flags)`` model of one scene (built by ``front_model``).
 
-    Attributes: ``t`` (the ``n_frames + 1`` frame times [s]); ``dt``; static shapes and the step.
+    Attributes: ``t`` (the ``n_frames + 1`` frame times [s]); ``dt`` and the ``cfl`` that gave it; static shapes;
+    ``filter_every``: low-pass the derivative (``low_pass``) after every ``filter_every``-th frame (0: the exact
+    derivative).
     """
 
     t: tuple = eqx.field(static=True)
@@ -71,31 +112,39 @@ class FrontModel(eqx.Module):
     grid: object = eqx.field(static=True)
     capacity: int = eqx.field(static=True)
     checkpoint: bool = eqx.field(static=True)
+    filter_every: int = eqx.field(static=True, default=0)
+    cfl: float = eqx.field(static=True, default=0.0)
 
-    def __call__(self, params: Params):
+    def __call__(self, params: Params, gate_speed=None):
         """``(front, info)``: ``front`` ``(n_frames + 1,)`` [m] (soft maximum, see ``smooth_front``);
         ``info``: ``overflow`` (a capacity was exceeded: the result is not valid), ``cg_converged``
-        (all solves), ``max_cg_iterations``."""
+        (all solves), ``max_cg_iterations``. ``gate_speed`` [m/s] (may be traced) replaces the scene's."""
         step = make_step(self.physics, self.grid, self.dt)
-        P0 = self.scene.particles(params.h_ratio, self.capacity, None, params.kernel_weight)
+        P0 = self.scene.particles(params.h_ratio, self.capacity, None, params.kernel_weight, gate_speed)
         state = with_neighbours(State(P0, jnp.zeros(())), self.physics, self.grid, params)
         dr = self.scene.dr
+        radius = kernel_and_h(self.physics, params)[2]
 
-        def frame(state, _):
+        def frame(state, k):
             state, info = rollout(step, state, params, self.n_sub)
+            if self.filter_every:
+                P = jax.lax.cond((k + 1) % self.filter_every == 0,
+                                 lambda q: low_pass(q, radius, self.grid), lambda q: q,
+                                 state.particles)
+                state = eqx.tree_at(lambda s: s.particles, state, P)
             flags = (jnp.any(info.overflow), jnp.all(info.cg_converged), jnp.max(info.cg_iterations))
             return state, (smooth_front(state.particles.pos, state.particles.kind, dr), flags)
 
         if self.checkpoint:
             frame = jax.checkpoint(frame)
-        _, (fronts, (ovf, conv, its)) = jax.lax.scan(frame, state, None, length=len(self.t) - 1)
+        _, (fronts, (ovf, conv, its)) = jax.lax.scan(frame, state, jnp.arange(len(self.t) - 1))
         f0 = smooth_front(P0.pos, P0.kind, dr)
         info = {"overflow": jnp.any(ovf), "cg_converged": jnp.all(conv), "max_cg_iterations": jnp.max(its)}
         return jnp.concatenate([f0[None], fronts]), info
 
 
 def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float | None = None, checkpoint: bool = True,
-                h_ratio_max: float = 1.5, tol: float = 1e-8, **physics_kw) -> FrontModel:
+                h_ratio_max: float = 1.5, tol: float = 1e-8, filter_every: int = 0, **physics_kw) -> FrontModel:
     """A differentiable front model of ``scene`` to ``t_end``, checkpointed per output frame of
     ``dt_out`` (reverse mode keeps one frame's steps in memory at a time: keep frames short).
 
@@ -107,8 +156,9 @@ def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float | None = 
     (particle-scale chaos, free-surface switching): on case 1 at dr = 0.008 it is informative over about
     100 steps and useless beyond about 400 (``gradient_vs_length``; the numbers are in docs/validation.md).
     """
-    from .simulate import physics_for, setup, simulate
+    from .simulate import default_cfl, physics_for, setup, simulate
 
+    cfl = default_cfl(scene, **physics_kw) if cfl is None else cfl
     n_frames, n_sub, dt = setup(scene, t_end, dt_out, cfl, **physics_kw)
     grid = scene.grid(t_end, h_ratio_max)
     r = simulate(scene, t_end=t_end, dt_out=dt_out, cfl=cfl, grid=grid, progress=False, snapshot_times=[],
@@ -118,7 +168,8 @@ def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float | None = 
                    min(1.0, g.surface_share * 1.3))
     physics = physics_for(scene, tol=tol, **physics_kw)
     t = tuple(float(v) for v in np.arange(n_frames + 1) * n_sub * dt)
-    return FrontModel(t, dt, n_sub, scene, physics, grid, scene.counts()["total"], checkpoint)
+    return FrontModel(t, dt, n_sub, scene, physics, grid, scene.counts()["total"], checkpoint, filter_every,
+                      cfl)
 
 
 def front_error(model: FrontModel, dataset_key: str):
@@ -136,6 +187,7 @@ def front_error(model: FrontModel, dataset_key: str):
         sim = d.normalise(jnp.interp(td, t, front), W, H)
         return jnp.mean(((sim - V) / V) ** 2)
 
+    error.n_points = int(td.shape[0])
     return error
 
 
@@ -225,135 +277,276 @@ def gradient_vs_length(dr: float = 0.008, frames=(3, 9, 18, 36, 67), eps: float 
 # ---------------------------------------------------------------- calibration
 
 
-PARAM_NAMES = ("h_ratio", "kernel_weight")
-BOUNDS = {"h_ratio": (1.0, 1.5), "kernel_weight": (0.0, 1.0)}
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """The box of one fitted parameter: ``[lo, hi]`` in its unit, searched in ``u = (v - lo) / (hi - lo)`` (of
+    ``log v`` where ``log``), from ``start``."""
+
+    lo: float
+    hi: float
+    log: bool
+    start: float
+    meaning: str
+
+    def value(self, u):
+        """The parameter at box coordinate ``u`` in [0, 1] (may be traced)."""
+        a, b = (math.log(self.lo), math.log(self.hi)) if self.log else (self.lo, self.hi)
+        v = a + u * (b - a)
+        return jnp.exp(v) if self.log else v
+
+    def coordinate(self, v: float) -> float:
+        """The box coordinate ``u`` of the value ``v``."""
+        a, b = (math.log(self.lo), math.log(self.hi)) if self.log else (self.lo, self.hi)
+        return ((math.log(v) if self.log else v) - a) / (b - a)
 
 
-def _evaluate(scene_fn, params_dict, kernel, dr, t_end):
-    """Front errors of a plain ``simulate`` run against every data file of the scene."""
-    from .simulate import simulate
-
-    scene = scene_fn(dr=dr, kernel=kernel)
-    p = Params(h_ratio=params_dict["h_ratio"], nu=scene.nu, kernel_weight=params_dict.get("kernel_weight", 0.0))
-    r = simulate(scene, p, t_end=t_end, progress=False, snapshot_times=[], grid=scene.grid(t_end, BOUNDS["h_ratio"][1]))
-    out = {}
-    for e in r.errors():
-        if e["quantity"] == "front":
-            out[e["file"]] = e["mre"]
-    return out, r.runtime_s
+#: what ``jaxsph calibrate --fit`` can fit: the release (a gate lifted at the column's face, as the plate of the
+#: experiments was), the viscosity, the kernel blend's weight and h / dr. A gate faster than ``GATE_CFL h / dt``
+#: would shorten the time step: 5 m/s keeps it at the fluid's.
+PARAMETERS = {
+    "gate_speed": Bound(0.5, 5.0, True, 2.0, "speed at which a gate at the column's face is lifted [m/s]"),
+    "nu": Bound(1e-7, 1e-2, True, 1e-6, "kinematic viscosity [m^2/s]"),
+    "kernel_weight": Bound(0.0, 1.0, False, 0.5, "weight of the second kernel of the blend"),
+    "h_ratio": Bound(1.05, 1.5, False, 1.2, "smoothing length over spacing h / dr"),
+}
+DEFAULT_FIT = ("gate_speed", "nu", "kernel_weight")
 
 
-def calibrate(dr: float = 0.008, t_end: float = 0.1, kernel: str = "cubic+wendland", steps: int = 15,
-              lr: float = 0.2, fit: tuple = PARAM_NAMES, dataset: str = "ko1996_front_pysph",
-              evaluate: bool = True, progress=print) -> dict:
-    """Fit ``fit`` parameters with Adam on case 1 at ``dr`` against ``dataset``; then evaluate the
-    fitted parameters on what they were not fitted to (dr = 0.004, case 2, the other digitization).
+class Objective(eqx.Module):
+    """The fit's loss as a function of the box coordinates ``u`` ``(d,)`` of the fitted parameters (``fit``); the
+    others stay at their ``start``. ``__call__(u) -> loss``; ``params(u)`` gives the parameter values."""
 
-    Parameters are optimised in an unconstrained form (a logistic map onto ``BOUNDS``), so every
-    iterate is a valid model. The gradient is exact (AD through the whole window), so the window must
-    be short enough for it to be informative (``gradient_vs_length``; default 0.1 s, the first ~180
-    steps at dr = 0.008); its global norm is clipped to 1, and a non-finite loss or gradient stops the
-    fit with a ``FloatingPointError``. Returns a dict with the history, the parameters and the evaluations.
+    model: FrontModel
+    error: object = eqx.field(static=True)
+    fit: tuple = eqx.field(static=True)
+
+    def params(self, u) -> dict:
+        """``{name: value}`` of the parameters at ``u`` (the gate's only where it is fitted)."""
+        vals = {k: b.start for k, b in PARAMETERS.items() if k != "gate_speed"}  # no gate unless fitted
+        vals.update({k: PARAMETERS[k].value(u[i]) for i, k in enumerate(self.fit)})
+        return vals
+
+    def __call__(self, u):
+        v = self.params(u)
+        front, info = self.model(Params(v["h_ratio"], v["nu"], v["kernel_weight"]), v.get("gate_speed"))
+        return self.error(front), info
+
+
+def objective(dr: float, t_end: float, fit=DEFAULT_FIT, kernel: str = "cubic+wendland",
+              dataset: str = "ko1996_front_pysph", filter_every: int = 1) -> Objective:
+    """The calibration objective on case 1 at ``dr`` to ``t_end``: ``front_error`` of the soft front against
+    ``dataset``, differentiated with the derivative low-passed after every ``filter_every``-th frame (``low_pass``).
+    With ``gate_speed`` fitted the column stands behind a gate (the grid sized for the fastest one)."""
+    from .scenes import koshizuka_oka
+
+    gate = PARAMETERS["gate_speed"].hi if "gate_speed" in fit else None
+    scene = koshizuka_oka(dr=dr, kernel=kernel, gate_speed=gate)
+    model = front_model(scene, t_end, h_ratio_max=PARAMETERS["h_ratio"].hi, filter_every=filter_every)
+    return Objective(model, front_error(model, dataset), tuple(fit))
+
+
+def _timed(f, *args):
+    """``(f(*args), seconds)`` after a first call (compilation) not timed."""
+    jax.block_until_ready(f(*args))
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(f(*args))
+    return out, time.perf_counter() - t0
+
+
+def gradient_check(loss, grad, u0, step: float) -> dict:
+    """Cosine of ``grad`` (``(d,)``, in box coordinates) with central differences of ``loss`` of step ``step``
+    (box units) at ``u0`` (shortened to stay inside the box), and both vectors."""
+    fd = []
+    for i in range(len(u0)):
+        a, b = np.array(u0), np.array(u0)
+        a[i], b[i] = max(u0[i] - step, 0.0), min(u0[i] + step, 1.0)  # inside the box near its edges
+        fd.append((float(loss(b)) - float(loss(a))) / (b[i] - a[i]))
+    fd, g = np.asarray(fd), np.asarray(grad)
+    cos = float(g @ fd / max(np.linalg.norm(g) * np.linalg.norm(fd), 1e-300))
+    return {"cosine": cos, "fd_step": step, "gradient": g.tolist(), "fd": fd.tolist()}
+
+
+def latin_hypercube(n: int, d: int, seed: int = 0) -> np.ndarray:
+    """``n`` points of ``[0, 1]^d``, one in each of ``n`` equal slices of every axis, at random inside it."""
+    rng = np.random.default_rng(seed)
+    return (np.stack([rng.permutation(n) for _ in range(d)], 1) + rng.random((n, d))) / n
+
+
+def _named(obj: Objective, u) -> dict:
+    return {k: float(v) for k, v in obj.params(u).items()}
+
+
+def calibrate(dr: float = 0.008, t_end: float = 0.42, fit=DEFAULT_FIT, steps: int = 10, lr: float = 0.5,
+              kernel: str = "cubic+wendland", dataset: str = "ko1996_front_pysph", fd_step: float = 0.2,
+              filter_every: int = 1, baseline: bool = True, transfer: bool = True, seed: int = 0,
+              progress=print) -> dict:
+    """Fit the parameters ``fit`` (``PARAMETERS``) on case 1 at ``dr`` to ``t_end`` against ``dataset`` by Adam.
+
+    The variables are the logits of the box coordinates, so every iterate lies in the box; the learning rate
+    decays from ``lr`` to ``lr / 5`` over the ``steps`` (cosine). The gradient is the
+    low-passed reverse-mode derivative (``objective``); it is checked against central differences of step
+    ``fd_step`` (box units) at the start, and of a quarter of that at the best (inside its valley). ``evaluations`` counts forward-run equivalents: each iteration costs the
+    measured gradient / forward time ratio. The baseline spends as many forward runs on a Latin hypercube of the
+    same box, spread over every device (``sweep``). ``transfer`` runs the start and the best parameters on what the fit did not see. Returns the dict
+    written to ``calibration.json``.
     """
     import optax
 
-    from .scenes import cruchaga, koshizuka_oka
-
     jax.config.update("jax_enable_x64", True)
-    scene = koshizuka_oka(dr=dr, kernel=kernel)
-    t0 = time.perf_counter()
-    model = front_model(scene, t_end)
-    loss = front_loss(model, dataset)
-    init = {"h_ratio": 1.2, "kernel_weight": 0.5 if "+" in kernel else 0.0}
+    t_start = time.perf_counter()
+    obj = objective(dr, t_end, fit, kernel, dataset, filter_every)
+    plain = Objective(dataclasses.replace(obj.model, filter_every=0), obj.error, obj.fit)
+    loss = jax.jit(lambda u: plain(u)[0])
+    value_and_grad = jax.jit(jax.value_and_grad(obj, has_aux=True))
+    u0 = jnp.asarray([PARAMETERS[k].coordinate(PARAMETERS[k].start) for k in fit])
+    _, forward_s = _timed(loss, u0)
+    ((l0, _), g0), gradient_s = _timed(value_and_grad, u0)
+    cost = gradient_s / forward_s
+    progress(f"  forward {forward_s:.1f} s, gradient {gradient_s:.1f} s ({cost:.1f} forward runs)")
+    check = gradient_check(loss, g0, np.asarray(u0), fd_step)
+    progress(f"  gradient check at the start: cosine {check['cosine']:.3f} (central differences, step {fd_step})")
 
-    def to_params(z):
-        vals = dict(init)
-        for k in fit:
-            lo, hi = BOUNDS[k]
-            vals[k] = lo + (hi - lo) * jax.nn.sigmoid(z[k])
-        return Params(h_ratio=vals["h_ratio"], nu=scene.nu, kernel_weight=vals["kernel_weight"]), vals
-
-    def objective(z):
-        p, _ = to_params(z)
-        return loss(p)
-
-    z = {k: jnp.asarray(math.log((init[k] - BOUNDS[k][0] + 1e-9) / (BOUNDS[k][1] - init[k] + 1e-9)))
-         for k in fit}
-    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
+    z = jnp.log(u0 / (1 - u0))
+    opt = optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1), alpha=0.2))
     state = opt.init(z)
-    vg = jax.jit(jax.value_and_grad(objective, has_aux=True))
     history = []
     for it in range(steps + 1):
-        (val, info), g = vg(z)
-        _, vals = to_params(z)
-        row = {"iteration": it, "loss": float(val), **{k: float(vals[k]) for k in fit},
+        u = jax.nn.sigmoid(z)
+        (val, info), g = value_and_grad(u)
+        if not (np.isfinite(float(val)) and np.all(np.isfinite(np.asarray(g)))):
+            raise FloatingPointError(f"calibrate: non-finite loss or gradient at iteration {it}")
+        row = {"iteration": it, "loss": float(val), "params": _named(obj, u),
                "overflow": bool(info["overflow"]), "cg_converged": bool(info["cg_converged"])}
         history.append(row)
-        progress(f"  iter {it:3d}  loss {float(val):.5f}  " + "  ".join(f"{k} {float(vals[k]):.4f}" for k in fit)
-                 + ("  OVERFLOW" if row["overflow"] else ""))
-        if not (np.isfinite(float(val)) and all(np.isfinite(float(v)) for v in g.values())):
-            raise FloatingPointError(f"calibrate: non-finite loss or gradient at iteration {it} "
-                                     f"(loss {float(val)}, parameters {row})")
-        if it == steps:
-            break
-        upd, state = opt.update(g, state)
-        z = optax.apply_updates(z, upd)
+        progress(f"  iter {it:3d}  loss {float(val):.5f}  "
+                 + "  ".join(f"{k} {row['params'][k]:.4g}" for k in fit) + ("  OVERFLOW" if row["overflow"] else ""))
+        if it < steps:
+            upd, state = opt.update(g * u * (1 - u), state)  # d loss / d z
+            z = optax.apply_updates(z, upd)
     best = min(history, key=lambda r: r["loss"])
-    fitted = {k: best.get(k, init[k]) for k in PARAM_NAMES}
-    out = {"kernel": kernel, "dr": dr, "t_end": t_end, "dataset": dataset, "fit": list(fit),
-           "lr": lr, "history": history,
-           "initial": init, "fitted": fitted, "fit_s": time.perf_counter() - t0}
-    if evaluate:
-        evals = []
-        for label, fn, d, te, params in [
-            ("case 1 dr=%g (fitted)" % dr, koshizuka_oka, dr, 0.42, None),
-            ("case 1 dr=0.004 (held back)", koshizuka_oka, 0.004, 0.42, None),
-            ("case 2 dr=%g (held back)" % dr, cruchaga, dr, 0.35, None),
-        ]:
-            before, _ = _evaluate(fn, init, kernel, d, te)
-            after, rt = _evaluate(fn, fitted, kernel, d, te)
-            evals.append({"run": label, "before": before, "after": after, "runtime_s": rt})
-            progress(f"  {label}: " + "; ".join(f"{f}: {before[f]:.2f} -> {after[f]:.2f} %" for f in after))
-        out["evaluation"] = evals
+    if "h_ratio" in fit:  # the fit ran at the start's time step: the Courant number that gives it with the fitted h
+        best["params"]["cfl"] = obj.model.cfl * PARAMETERS["h_ratio"].start / best["params"]["h_ratio"]
+    evaluations = (steps + 1) * cost
+    u_best = jnp.asarray([PARAMETERS[k].coordinate(best["params"][k]) for k in fit])
+    # a minimum lies in a valley: differences across a fifth of the box straddle it, a quarter of that does not
+    check_best = gradient_check(loss, value_and_grad(u_best)[1], np.asarray(u_best), fd_step / 4)
+    progress(f"  gradient check at the best: cosine {check_best['cosine']:.3f} (step {fd_step / 4:g})")
+    out = {"scene": "koshizuka-oka", "dr": dr, "t_end": t_end, "dataset": dataset, "kernel": kernel,
+           "data_points": obj.error.n_points, "fitted": list(fit),
+           "bounds": {k: [PARAMETERS[k].lo, PARAMETERS[k].hi] for k in fit},
+           "start": _named(obj, u0), "method": {"optimizer": "adam", "lr": lr, "steps": steps,
+                                                 "filter_every": filter_every, "fd_step": fd_step},
+           "history": history, "best": {"params": best["params"], "loss": best["loss"],
+                                         "iteration": best["iteration"]},
+           "evaluations": evaluations, "cost": {"forward_s": forward_s, "gradient_s": gradient_s},
+           "gradient_check": check, "gradient_check_best": check_best}
+    if baseline:
+        n = max(1, int(round(evaluations)))
+        pts = latin_hypercube(n, len(fit), seed)
+        losses = [float(v) for v in sweep(lambda u: plain(u)[0], pts, progress=progress)]
+        k = int(np.argmin(losses))
+        out["baseline"] = {"method": "latin hypercube", "samples": n, "evaluations": n, "best_loss": losses[k],
+                           "best_params": _named(obj, jnp.asarray(pts[k])), "seed": seed}
+        progress(f"  baseline: best loss {losses[k]:.5f} of {n} Latin-hypercube samples (fit: {best['loss']:.5f})")
+    if transfer:
+        out["transfer"] = transfer_table(best["params"], kernel, dr, progress)
+    out["fit_s"] = time.perf_counter() - t_start
     return out
+
+
+#: the runs a fit is judged on: the fitted run, and what it did not see
+TRANSFER_RUNS = (("case 1 (fitted)", "koshizuka-oka", None), ("case 1", "koshizuka-oka", 0.004),
+                 ("case 1", "koshizuka-oka", 0.003), ("case 2", "cruchaga", 0.004))
+
+
+def transfer_table(fitted: dict, kernel: str, dr: float, progress=print) -> list[dict]:
+    """Front MRE [%] against every data file of each run of ``TRANSFER_RUNS``, ``before``: with the package's
+    defaults (cubic spline, ``h = 1.2 dr``, water's viscosity, case 1 released at once), ``after``: with the
+    ``fitted`` parameters on the ``kernel`` (plain ``simulate`` runs; case 2 keeps its own gate)."""
+    rows = []
+    for label, name, spacing in TRANSFER_RUNS:
+        row = {"run": label, "scene": name, "dr": spacing or dr,
+               "before": _front_mres(name, spacing or dr, {}), "after": _front_mres(name, spacing or dr, fitted, kernel)}
+        rows.append(row)
+        progress(f"  {label} dr={row['dr']:g}: " + "; ".join(f"{f} {row['before'][f]:.2f} -> {row['after'][f]:.2f} %"
+                                                              for f in row["after"]))
+    return rows
+
+
+def scene_with(name: str, dr: float, params: dict, kernel: str | None = None):
+    """The scene ``name`` at ``dr`` with the parameters ``params`` (keys of ``PARAMETERS``; case 2 keeps its own
+    gate) on ``kernel`` (default: the scene's)."""
+    from .scenes import get_scene
+
+    kw = {k: v for k, v in params.items() if k in PARAMETERS and not (k == "gate_speed" and name == "cruchaga")}
+    return get_scene(name, dr=dr, **({"kernel": kernel} if kernel else {}), **kw)
+
+
+def _front_mres(name: str, dr: float, params: dict, kernel: str | None = None) -> dict:
+    from .simulate import simulate
+
+    r = simulate(scene_with(name, dr, params, kernel), cfl=params.get("cfl"), progress=False, snapshot_times=[])
+    return {e["file"]: e["mre"] for e in r.errors() if e["quantity"] == "front" and "mre" in e}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``jaxsph calibrate`` on parser ``p``."""
     p.add_argument("--dr", type=float, default=0.008, help="spacing of the fitted run [m]")
-    p.add_argument("--t-end", type=float, default=0.1,
-                   help="end of the fitted window [s] (short: the exact gradient of a long rollout is chaotic)")
-    p.add_argument("--kernel", default="cubic+wendland", help="kernel or blend 'a+b' whose weight is fitted")
-    p.add_argument("--steps", type=int, default=15, help="Adam iterations")
-    p.add_argument("--lr", type=float, default=0.2, help="Adam learning rate (on the logit of each parameter)")
-    p.add_argument("--fit", default="h_ratio,kernel_weight", help="comma-separated parameters to fit")
-    p.add_argument("--no-evaluate", action="store_true", help="skip the evaluation on held-back cases")
-    p.add_argument("--out", default="experiments/results", help="directory for calibration.json")
+    p.add_argument("--t-end", type=float, default=0.42, help="end of the fitted run [s]")
+    p.add_argument("--fit", default=",".join(DEFAULT_FIT),
+                   help="comma-separated parameters to fit, among " + ", ".join(
+                       f"{k} ({b.meaning}, {b.lo:g}-{b.hi:g}, start {b.start:g})" for k, b in PARAMETERS.items()))
+    p.add_argument("--steps", type=int, default=10, help="Adam iterations")
+    p.add_argument("--lr", type=float, default=0.5, help="Adam learning rate (on the logit of each box coordinate)")
+    p.add_argument("--kernel", default="cubic+wendland", help="kernel or blend 'a+b' (kernel_weight: its weight)")
+    p.add_argument("--fd-step", type=float, default=0.2,
+                   help="step of the central-difference check of the gradient, as a fraction of each box")
+    p.add_argument("--no-baseline", action="store_true", help="skip the Latin-hypercube baseline")
+    p.add_argument("--no-transfer", action="store_true", help="skip the runs the fit did not see")
+    p.add_argument("--out", default=os.path.join("runs", "calibrate"), help="directory for calibration.json")
+
+
+def check_arguments(args) -> tuple:
+    """The fitted names of ``args``, every flag checked (``ValueError`` naming it and its allowed range)."""
+    fit = tuple(s for s in args.fit.split(",") if s)
+    for k in fit:
+        if k not in PARAMETERS:
+            raise ValueError(f"--fit: unknown parameter {k!r}; allowed: {', '.join(PARAMETERS)}")
+    if not fit or len(set(fit)) != len(fit):
+        raise ValueError(f"--fit: name each parameter once, got {args.fit!r}")
+    if "kernel_weight" in fit and "+" not in args.kernel:
+        raise ValueError(f"--kernel: fitting kernel_weight needs a blend 'a+b', got {args.kernel!r}")
+    if not 0.004 <= args.dr <= 0.02:
+        raise ValueError(f"--dr: {args.dr} outside the allowed range [0.004, 0.02] m")
+    if not 0.01 <= args.t_end <= 1.0:
+        raise ValueError(f"--t-end: {args.t_end} outside the allowed range [0.01, 1] s")
+    if not 0 <= args.steps <= 1000:
+        raise ValueError(f"--steps: {args.steps} outside the allowed range [0, 1000]")
+    if not (0 < args.lr <= 10):
+        raise ValueError(f"--lr: {args.lr} outside the allowed range (0, 10]")
+    if not 0 < args.fd_step <= 0.5:
+        raise ValueError(f"--fd-step: {args.fd_step} outside the allowed range (0, 0.5]")
+    return fit
 
 
 def run_from_args(args) -> int:
-    """Fit the parameters ``args.fit`` names, print each iteration, evaluate the fit on held-back runs. Exit status.
-"""
-    fit = tuple(s for s in args.fit.split(",") if s)
-    for k in fit:
-        if k not in PARAM_NAMES:
-            raise ValueError(f"fit: unknown parameter {k!r}; allowed: {', '.join(PARAM_NAMES)}")
-    if "kernel_weight" in fit and "+" not in args.kernel:
-        raise ValueError(f"kernel: fitting kernel_weight needs a blend 'a+b', got {args.kernel!r}")
-    if not 0.0 < args.dr <= 0.02:
-        raise ValueError(f"dr: {args.dr} outside the allowed range (0, 0.02] m")
-    res = calibrate(args.dr, args.t_end, args.kernel, args.steps, args.lr, fit, evaluate=not args.no_evaluate,
-                    progress=lambda m: print(m, flush=True))
+    """``jaxsph calibrate``: fit, print each iteration, write ``OUT/calibration.json``. Exit status."""
+    fit = check_arguments(args)
     os.makedirs(args.out, exist_ok=True)
+    res = calibrate(args.dr, args.t_end, fit, args.steps, args.lr, args.kernel, fd_step=args.fd_step,
+                    baseline=not args.no_baseline, transfer=not args.no_transfer,
+                    progress=lambda m: print(m, flush=True))
     path = os.path.join(args.out, "calibration.json")
     with open(path, "w") as f:
         json.dump(res, f, indent=1)
-    print(f"fitted {res['fitted']} in {res['fit_s']:.0f} s; wrote {path}")
+    print(f"best loss {res['best']['loss']:.5f} at " + ", ".join(f"{k} {res['best']['params'][k]:.4g}" for k in fit)
+          + (f"; baseline {res['baseline']['best_loss']:.5f}" if "baseline" in res else "")
+          + f"; {res['fit_s']:.0f} s; wrote {path}")
     return 0
 
 
 def main(argv=None) -> int:
-    """``python -m jaxsph.calibrate`` / ``experiments/calibrate.py``: parse ``argv`` and run."""
+    """``python -m jaxsph.calibrate``: parse ``argv`` and run."""
     p = argparse.ArgumentParser(prog="calibrate", description=__doc__.split("\n\n")[0])
     add_arguments(p)
     return run_from_args(p.parse_args(argv))

@@ -11,6 +11,7 @@ import re
 import sys
 import tempfile
 
+from .config import PARAM_KEYS
 from .models import PPE_SOURCES, SURFACES, describe
 from .simulate import CFL_DEFAULT, CFL_RANGE
 
@@ -19,8 +20,8 @@ SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic", "buchner
 
 #: the ``run`` flag that sets each argument named in a ``ValueError`` of the Python API
 FLAGS = {"dr": "--dr", "kernel": "--kernel", "h_ratio": "--h-ratio", "t_end": "--t-end", "column": "--column",
-         "tank": "--tank", "gate_speed": "--gate-speed", "nu": "--nu", "cfl": "--cfl", "dt_out": "--dt-out",
-         "out": "--out", "frames": "--frames", "probe": "--probe"}
+         "tank": "--tank", "gate_speed": "--gate-speed", "nu": "--nu", "kernel_weight": "--kernel-weight", "cfl": "--cfl", "dt_out": "--dt-out",
+         "out": "--out", "frames": "--frames", "probe": "--probe", "params": "--params"}
 #: exit status of a run stopped by Ctrl-C (128 + SIGINT, as a shell reports it)
 EXIT_INTERRUPTED = 130
 
@@ -45,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
                                  "flags below without their dashes; flags given on the command line override it)")
     r.add_argument("--dr", type=float, default=0.008, help="particle spacing [m]")
     r.add_argument("--kernel", default="cubic", help="kernel: cubic, beta, quintic, wendland")
+    r.add_argument("--kernel-weight", type=float, default=None,
+                   help="weight w of a blended kernel 'a+b', (1 - w) W_a + w W_b (default 0)")
     r.add_argument("--h-ratio", type=float, default=1.2, help="smoothing length over spacing, h/dr")
     r.add_argument("--t-end", type=float, default=None, help="end time [s] (default: the scene's)")
     r.add_argument("--dt-out", type=float, default=None,
@@ -92,6 +95,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--movie", action="store_true",
                    help="write OUT/run.mp4 (run.gif without ffmpeg) of the particles coloured by pressure, from the "
                         "frames (every output interval unless --frames says otherwise)")
+    r.add_argument("--params", default=None, metavar="FILE.json",
+                   help="model parameters from a JSON file: a `jaxsph calibrate` result (calibration.json: its best "
+                        "parameters) or an object with keys among " + ", ".join(PARAM_KEYS) + "; flags typed on the "
+                        "command line override it; cruchaga keeps its measured gate")
     r.add_argument("--dump-config", action="store_true",
                    help="print the run's settings as a TOML file (for `jaxsph run FILE.toml`) and exit")
     p.run_parser = r
@@ -151,7 +158,7 @@ def _scene(args):
     if args.scene not in SCENE_NAMES:
         raise ValueError(f"scene: unknown scene {args.scene!r}; allowed: {', '.join(SCENE_NAMES)}")
     kw = dict(dr=args.dr, kernel=args.kernel, h_ratio=args.h_ratio, nu=args.nu, t_end=args.t_end,
-              gate_speed=args.gate_speed)
+              gate_speed=args.gate_speed, kernel_weight=args.kernel_weight)
     if args.scene == "dam-break":
         kw.update(column=args.column, tank=args.tank)
     elif args.scene == "hydrostatic":
@@ -205,7 +212,7 @@ def _settings(args, scene, physics) -> dict:
         values["column"] = list(scene.column)
     if scene.name == "dam-break":
         values["tank"] = list(scene.tank)
-    values.update(gate_speed=scene.gate_speed, nu=scene.nu, probe=args.probe, cfl=args.cfl, **describe(physics),
+    values.update(kernel_weight=scene.kernel_weight or None, gate_speed=scene.gate_speed, nu=scene.nu, probe=args.probe, cfl=args.cfl, **describe(physics),
                   preconditioner=args.preconditioner, float32=args.float32, strict=args.strict)
     return values
 
@@ -274,7 +281,9 @@ def run(args) -> int:
     extra = _write_frames(written, result, args)
     c, cg = summary["particles"], summary["cg"]
     rows = [
-        ("scene", f"{scene.name}  dr={scene.dr:g} m  kernel={scene.kernel}  h/dr={scene.h_ratio:g}"),
+        ("scene", f"{scene.name}  dr={scene.dr:g} m  kernel={scene.kernel}"
+                  + (f" (weight {scene.kernel_weight:g})" if scene.kernel_weight else "") + f"  h/dr={scene.h_ratio:g}"
+                  + (f"  gate {scene.gate_speed:g} m/s" if scene.gate_speed else "")),
         ("model", f"PPE source {summary['ppe_source']}, surface {summary['surface']}, "
                   f"tension {'yes' if summary['tension'] else 'no (p >= 0)'}"),
         ("particles", f"{c['total']} (fluid {c['fluid']}, wall {c['wall']}, dummy {c['dummy']})"
@@ -417,6 +426,10 @@ def main(argv=None) -> int:
                 from .config import apply_file
 
                 args = apply_file(args, argv, parser.run_parser)
+            if args.params:
+                from .config import apply_params
+
+                args = apply_params(args, argv, parser.run_parser)
             return run(args)
         if args.command == "compare":
             from .comparison import compare_runs

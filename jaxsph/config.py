@@ -11,7 +11,13 @@ from __future__ import annotations
 import argparse
 import tomllib
 
-__all__ = ["settings", "apply_file", "dump"]
+__all__ = ["settings", "apply_file", "apply_params", "dump", "PARAM_KEYS"]
+
+#: the keys of a parameter file (``jaxsph run --params FILE.json``): the ``run`` settings a fit can set
+PARAM_KEYS = ("kernel", "kernel_weight", "h_ratio", "nu", "gate_speed", "cfl")
+#: scenes whose gate speed is part of the experiment: a parameter file's ``gate_speed`` (a fitted release) is not
+#: applied to them
+OWN_GATE = ("cruchaga",)
 
 #: settings that describe how a run reports, not what it computes: not written by ``dump``
 NOT_DUMPED = ("out", "quiet", "dump_config", "frames", "movie")
@@ -88,6 +94,36 @@ def apply_file(args: argparse.Namespace, argv: list[str], parser: argparse.Argum
             setattr(args, dest, value)
     if args.scene.endswith(".toml"):
         raise ValueError(f"{path}: 'scene' must name a scene, not another file")
+    return args
+
+
+def apply_params(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentParser) -> argparse.Namespace:
+    """``args`` of ``jaxsph run SCENE --params FILE.json`` with the file's parameters filled in where no flag was
+    typed. The file is a ``jaxsph calibrate`` result (its ``best.params`` and ``kernel``) or an object with keys
+    among ``PARAM_KEYS``; anything else is a ``ValueError`` naming ``--params``. A scene of ``OWN_GATE`` keeps its
+    measured gate."""
+    import json
+
+    path = args.params
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except OSError as exc:
+        raise ValueError(f"params: cannot read {path!r} ({exc.strerror or exc})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"params: {path} is not valid JSON ({exc})") from None
+    if isinstance(data, dict) and isinstance(data.get("best"), dict):  # a calibration result
+        data = {**({"kernel": data["kernel"]} if "kernel" in data else {}), **data["best"].get("params", {})}
+    if not isinstance(data, dict):
+        raise ValueError(f"params: {path} must hold a JSON object with keys among {', '.join(PARAM_KEYS)}")
+    actions = settings(parser)
+    typed = _typed(argv, actions)
+    for key, value in data.items():
+        if key not in PARAM_KEYS:
+            raise ValueError(f"params: {path}: unknown key {key!r}; allowed: {', '.join(PARAM_KEYS)}")
+        value = _check(f"params: {path}", key, value, actions[key])
+        if key not in typed and not (key == "gate_speed" and args.scene in OWN_GATE):
+            setattr(args, key, value)
     return args
 
 

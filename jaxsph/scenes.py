@@ -63,6 +63,7 @@ class Scene:
         tank: ``(L, H_t)`` tank length and wall height [m].
         dr: particle spacing [m].
         kernel: kernel name;  h_ratio: ``h / dr``;  nu: kinematic viscosity (0: inviscid).
+        kernel_weight: the weight ``w`` of a blended kernel ``a+b``, ``(1 - w) W_a + w W_b`` (0 otherwise).
         gate_speed: lifting speed of a gate at ``x = W`` [m/s]; ``None``: released instantly (no gate).
         gauge_x: x of the water-height gauge (m from the left face).
         t_end: default end time [s].
@@ -81,6 +82,7 @@ class Scene:
     kernel: str = "cubic"
     h_ratio: float = 1.2
     nu: float = 1e-6
+    kernel_weight: float = 0.0
     gate_speed: float | None = None
     gauge_x: float | None = None
     t_end: float = 0.42
@@ -104,7 +106,12 @@ class Scene:
         if self.dr > min(self.column) / 4:
             raise ValueError(f"dr: {self.dr} m is too large for the {self.column[0]} x {self.column[1]} m column; "
                              f"allowed range (0, {min(self.column) / 4:g}] (four particles across its smaller side)")
-        Kernel(self.kernel)  # ValueError naming the allowed kernels (or blends 'a+b')
+        kernel = Kernel(self.kernel)  # ValueError naming the allowed kernels (or blends 'a+b')
+        w = self.kernel_weight
+        if isinstance(w, bool) or not (isinstance(w, (int, float)) and 0.0 <= w <= 1.0):
+            raise ValueError(f"kernel_weight: {w!r} outside the allowed range [0, 1]")
+        if w and not kernel.is_blend:
+            raise ValueError(f"kernel_weight: {w} needs a blended kernel 'a+b' (kernel {self.kernel!r})")
         check_parameters(self.h_ratio, self.nu)
         if self.gate_speed is not None and not (math.isfinite(self.gate_speed) and self.gate_speed > 0):
             raise ValueError(f"gate_speed: must be > 0 m/s (or no gate), got {self.gate_speed!r}")
@@ -228,12 +235,14 @@ class Scene:
             top += (self.n_cols[1] + self.n_dummy + 2) * self.dr + self.gate_speed * t_end
         return make_grid((-margin, -margin), (self.length + margin, top), radius, self.dr)
 
-    def particles(self, h_ratio=None, capacity: int | None = None, dtype=None, kernel_weight=0.0) -> Particles:
+    def particles(self, h_ratio=None, capacity: int | None = None, dtype=None, kernel_weight=0.0,
+                  gate_speed=None) -> Particles:
         """The initial particles, padded to ``capacity`` rows (default: the live count).
 
         Masses follow eq. (9), ``m = rho0 / sum_j W_ij``, with the sum over a complete neighbourhood of each
         particle's own lattice (fluid, tank or gate; see ``lattice_mass``); ``h_ratio`` and a blended kernel's
-        ``kernel_weight`` may be traced values.
+        ``kernel_weight`` may be traced values, and so may ``gate_speed`` [m/s] (default: the scene's), the gate's
+        velocity.
         """
         pos, kind, owner, moving = self.lattice()
         m = len(pos)
@@ -247,12 +256,12 @@ class Scene:
         fluid, gate, tank = (lattice_mass(kernel, hr, self.dr, spacing=d)
                              for d in (self.fluid_spacing, None, self.tank_spacing))
         mass = jnp.where(kind == FLUID, fluid, jnp.where(moving, gate, tank))
-        vel = np.zeros((m, 2))
-        if self.gate_speed is not None:
-            vel[moving, 1] = self.gate_speed
+        lift = self.gate_speed if gate_speed is None else gate_speed
+        up = jnp.asarray(np.concatenate([moving, np.zeros(pad, bool)]))
+        vel = jnp.zeros((n, 2), dtype).at[:, 1].set(jnp.where(up, lift if lift is not None else 0.0, 0.0))
         P = Particles(
             pos=jnp.asarray(np.concatenate([pos, np.zeros((pad, 2))]), dtype),
-            vel=jnp.asarray(np.concatenate([vel, np.zeros((pad, 2))]), dtype),
+            vel=vel,
             rho=jnp.full((n,), 1000.0, dtype),
             p=jnp.zeros((n,), dtype),
             mass=jnp.concatenate([mass, jnp.zeros((pad,), mass.dtype)]).astype(dtype),

@@ -384,7 +384,7 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
     """Run ``scene`` to ``t_end`` (default: the scene's) and return a ``Result``.
 
     Args:
-        params: traced parameters (default: the scene's ``h_ratio`` and ``nu``).
+        params: traced parameters (default: the scene's ``h_ratio``, ``nu`` and ``kernel_weight``).
         dt_out: output interval [s] (the time step is fitted to divide it); default 5 ms, or ``t_end`` if
             shorter.
         cfl: Courant number of the time-step rule (``step.time_step``); default: ``CFL_DEFAULT`` of the
@@ -468,7 +468,7 @@ def _check_request(scene, params, t_end, dt_out, cfl, check_cfl, probes, dtype, 
     if isinstance(dt_out, bool) or not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
         raise ValueError(f"dt_out: {dt_out!r} outside the allowed range (0, t_end = {t_end}] s")
     points = check_probes(tuple(scene.probes) + tuple(probes), scene)
-    params = params or Params(scene.h_ratio, scene.nu)
+    params = params or Params(scene.h_ratio, scene.nu, scene.kernel_weight)
     check_parameters(float(params.h_ratio), float(params.nu))  # a NaN would run on: no neighbour in its support
     if dtype is not None:  # every traced value in the run's precision (no silent promotion to float64)
         params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)

@@ -47,7 +47,7 @@ RELAXATION = 0.3
 DENSITY_CORRECTION = 0.5
 
 __all__ = ["SOURCES", "SURFACES", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
-           "time_step", "with_coarse", "kernel_and_h", "with_neighbours"]
+           "time_step", "with_coarse", "kernel_and_h", "with_neighbours", "search"]
 
 
 class Physics(eqx.Module):
@@ -142,16 +142,21 @@ class Params(eqx.Module):
         nu: kinematic viscosity [m^2/s] (water: 1e-6); unused by an inviscid scene.
         kernel_weight: weight ``w`` of a blended kernel ``(1 - w) W_a + w W_b`` (``Kernel("a+b")``);
             unused otherwise.
+        length_unit: the unit [m] in which the neighbour search reads positions and the grid (1: metres). A
+            batch of spacings searches each member in its own lattice units (``batch.run_spacings``), where
+            every member has the same cells and neighbour counts. Carries no gradient.
     """
 
     h_ratio: Float[Array, ""]
     nu: Float[Array, ""]
     kernel_weight: Float[Array, ""]
+    length_unit: Float[Array, ""]
 
-    def __init__(self, h_ratio=1.2, nu=1e-6, kernel_weight=0.0):
+    def __init__(self, h_ratio=1.2, nu=1e-6, kernel_weight=0.0, length_unit=1.0):
         self.h_ratio = jnp.asarray(h_ratio, dtype=jnp.result_type(float))
         self.nu = jnp.asarray(nu, dtype=jnp.result_type(float))
         self.kernel_weight = jnp.asarray(kernel_weight, dtype=jnp.result_type(float))
+        self.length_unit = jnp.asarray(length_unit, dtype=jnp.result_type(float))
 
 
 class State(eqx.Module):
@@ -262,6 +267,12 @@ def kernel_and_h(physics: Physics, params: Params):
     return kernel, h, kernel.support * h
 
 
+def search(pos, mask, radius, grid: Grid, params: Params) -> Neighbours:
+    """``build_neighbours`` with positions and radius in ``params.length_unit`` (the grid is in that unit)."""
+    unit = params.length_unit
+    return build_neighbours(pos / unit, mask, radius / unit, grid)
+
+
 @eqx.filter_jit
 def with_neighbours(state: State, physics: Physics, grid: Grid, params: Params) -> State:
     """``state`` with a neighbour list at its positions, to be carried from step to step (see ``State``).
@@ -271,7 +282,7 @@ def with_neighbours(state: State, physics: Physics, grid: Grid, params: Params) 
     ``Physics.coarse_every > 1`` the state also gets a ``CoarseCache``, due in its first step.
     """
     P = state.particles
-    nb = build_neighbours(P.pos, P.mask, kernel_and_h(physics, params)[2], grid) if physics.viscous else None
+    nb = search(P.pos, P.mask, kernel_and_h(physics, params)[2], grid, params) if physics.viscous else None
     return State(P, state.t, nb, with_coarse(state, physics).coarse)
 
 
@@ -302,7 +313,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
 
         accel = gvec
         if physics.viscous:
-            nb_t = state.neighbours if carried else build_neighbours(P.pos, mask, radius, grid)
+            nb_t = state.neighbours if carried else search(P.pos, mask, radius, grid, params)
             pairs_t = make_pairs(P.pos, nb_t, kernel, h)
             rho_t = density(pairs_t, P.mass)
             accel = accel + viscous_acceleration(pairs_t, P.vel, rho_t, P.mass, params.nu)
@@ -312,7 +323,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         else:
             r_star = jnp.where(fluid, P.pos + u_star * dt, P.pos)
 
-        nb = build_neighbours(r_star, mask, radius, grid)
+        nb = search(r_star, mask, radius, grid, params)
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
         cache = state.coarse
@@ -381,7 +392,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         if carried:  # the particles removed in this step leave the list with them
             nb = eqx.tree_at(lambda q: q.idx, nb, jnp.where(gather(gone, nb.idx), P.capacity, nb.idx))
             if physics.walls is not None:  # a stopped particle moved O(u dt), not O(dt^2), from r*
-                nb = lax.cond(stops > 0, lambda: build_neighbours(pos_new, kind_new != PAD, radius, grid),
+                nb = lax.cond(stops > 0, lambda: search(pos_new, kind_new != PAD, radius, grid, params),
                               lambda: nb)
         return State(new, state.t + dt, nb if carried else None, cache), info
 

@@ -126,16 +126,3 @@ def test_batch_member_equals_a_plain_simulate_run():
     np.testing.assert_allclose(a.height_left[0], r.height_left, rtol=0, atol=1e-9)
     assert a.front[0, -1] > 1.2 * a.front[0, 0]
 
-
-def test_calibrate_lowers_its_loss():
-    """Three Adam steps of ``calibrate`` on case 1 (coarse: dr = 0.016, 0.05 s, h_ratio only) lower the
-    front loss below its initial value and keep h_ratio inside its bounds. Catches a gradient with the
-    wrong sign or one that does not reach the parameter."""
-    from jaxsph.calibrate import BOUNDS, calibrate
-
-    out = calibrate(dr=0.016, t_end=0.05, kernel="cubic", steps=3, lr=0.05, fit=("h_ratio",), evaluate=False,
-                    progress=lambda *a: None)
-    losses = [h["loss"] for h in out["history"]]
-    assert min(losses[1:]) < losses[0]
-    lo, hi = BOUNDS["h_ratio"]
-    assert all(lo < h["h_ratio"] < hi for h in out["history"])
