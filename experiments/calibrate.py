@@ -22,6 +22,7 @@ from jaxsph import calibrate as cal
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     cal.add_arguments(p)
+    p.set_defaults(out=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
     p.add_argument("--cost-only", action="store_true", help="only measure the 1,000-step gradient cost")
     p.add_argument("--skip-cost", action="store_true")
     p.add_argument("--skip-length", action="store_true")

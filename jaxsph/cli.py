@@ -117,10 +117,12 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser(
         "calibrate",
-        help="fit h_ratio and a kernel blend weight by gradient descent (optax Adam) to the case-1 front",
+        help="fit the release, viscosity, kernel blend weight or h_ratio to the case-1 front (optax Adam)",
         description="Fit parameters on case 1 against koshizuka_oka_1996_front_pysph.csv through the whole "
-                    "differentiable rollout, print loss and parameters per iteration, then evaluate the fit on "
-                    "runs it was not fitted to (dr = 0.004, case 2, the other digitization).",
+                    "differentiable rollout (a low-passed gradient), print loss and parameters per iteration, check the "
+                    "gradient against central differences, run a Latin-hypercube baseline with as many forward runs, "
+                    "then evaluate the fit on runs it did not see (case 1 at dr = 0.004 and 0.003, case 2) and write "
+                    "OUT/calibration.json (apply it with `jaxsph run SCENE --params OUT/calibration.json`).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     calibrate.add_arguments(c)
