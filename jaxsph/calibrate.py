@@ -288,15 +288,18 @@ class Bound:
     start: float
     meaning: str
 
+    def _ends(self) -> tuple[float, float]:
+        return (math.log(self.lo), math.log(self.hi)) if self.log else (self.lo, self.hi)
+
     def value(self, u):
         """The parameter at box coordinate ``u`` in [0, 1] (may be traced)."""
-        a, b = (math.log(self.lo), math.log(self.hi)) if self.log else (self.lo, self.hi)
+        a, b = self._ends()
         v = a + u * (b - a)
         return jnp.exp(v) if self.log else v
 
     def coordinate(self, v: float) -> float:
         """The box coordinate ``u`` of the value ``v``."""
-        a, b = (math.log(self.lo), math.log(self.hi)) if self.log else (self.lo, self.hi)
+        a, b = self._ends()
         return ((math.log(v) if self.log else v) - a) / (b - a)
 
 
@@ -383,11 +386,12 @@ def calibrate(dr: float = 0.008, t_end: float = 0.42, fit=DEFAULT_FIT, steps: in
     """Fit the parameters ``fit`` (``PARAMETERS``) on case 1 at ``dr`` to ``t_end`` against ``dataset`` by Adam.
 
     The variables are the logits of the box coordinates, so every iterate lies in the box; the learning rate
-    decays from ``lr`` to ``lr / 5`` over the ``steps`` (cosine). The gradient is the
-    low-passed reverse-mode derivative (``objective``); it is checked against central differences of step
-    ``fd_step`` (box units) at the start, and of a quarter of that at the best (inside its valley). ``evaluations`` counts forward-run equivalents: each iteration costs the
-    measured gradient / forward time ratio. The baseline spends as many forward runs on a Latin hypercube of the
-    same box, spread over every device (``sweep``). ``transfer`` runs the start and the best parameters on what the fit did not see. Returns the dict
+    decays from ``lr`` to ``lr / 5`` over the ``steps`` (cosine). The gradient is the low-passed reverse-mode
+    derivative (``objective``); it is checked against central differences of step ``fd_step`` (box units) at the
+    start, and of a quarter of that at the best (inside its valley). ``evaluations`` counts forward-run
+    equivalents: each iteration costs the measured gradient / forward time ratio. The baseline spends as many
+    forward runs on a Latin hypercube of the same box, spread over every device (``sweep``). ``transfer`` runs the
+    package's defaults and the best parameters on what the fit did not see (``transfer_table``). Returns the dict
     written to ``calibration.json``.
     """
     import optax
@@ -474,11 +478,12 @@ def transfer_table(fitted: dict, kernel: str, dr: float, progress=print) -> list
 
 
 def scene_with(name: str, dr: float, params: dict, kernel: str | None = None):
-    """The scene ``name`` at ``dr`` with the parameters ``params`` (keys of ``PARAMETERS``; case 2 keeps its own
-    gate) on ``kernel`` (default: the scene's)."""
+    """The scene ``name`` at ``dr`` with the parameters ``params`` (keys of ``PARAMETERS``; a scene of
+    ``config.OWN_GATE`` keeps its measured gate) on ``kernel`` (default: the scene's)."""
+    from .config import OWN_GATE
     from .scenes import get_scene
 
-    kw = {k: v for k, v in params.items() if k in PARAMETERS and not (k == "gate_speed" and name == "cruchaga")}
+    kw = {k: v for k, v in params.items() if k in PARAMETERS and not (k == "gate_speed" and name in OWN_GATE)}
     return get_scene(name, dr=dr, **({"kernel": kernel} if kernel else {}), **kw)
 
 

@@ -20,7 +20,8 @@ SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic", "buchner
 
 #: the ``run`` flag that sets each argument named in a ``ValueError`` of the Python API
 FLAGS = {"dr": "--dr", "kernel": "--kernel", "h_ratio": "--h-ratio", "t_end": "--t-end", "column": "--column",
-         "tank": "--tank", "gate_speed": "--gate-speed", "nu": "--nu", "kernel_weight": "--kernel-weight", "cfl": "--cfl", "dt_out": "--dt-out",
+         "tank": "--tank", "gate_speed": "--gate-speed", "nu": "--nu", "kernel_weight": "--kernel-weight",
+         "cfl": "--cfl", "dt_out": "--dt-out",
          "out": "--out", "frames": "--frames", "probe": "--probe", "params": "--params"}
 #: exit status of a run stopped by Ctrl-C (128 + SIGINT, as a shell reports it)
 EXIT_INTERRUPTED = 130
@@ -214,7 +215,8 @@ def _settings(args, scene, physics) -> dict:
         values["column"] = list(scene.column)
     if scene.name == "dam-break":
         values["tank"] = list(scene.tank)
-    values.update(kernel_weight=scene.kernel_weight or None, gate_speed=scene.gate_speed, nu=scene.nu, probe=args.probe, cfl=args.cfl, **describe(physics),
+    values.update(kernel_weight=scene.kernel_weight or None, gate_speed=scene.gate_speed, nu=scene.nu,
+                  probe=args.probe, cfl=args.cfl, **describe(physics),
                   preconditioner=args.preconditioner, float32=args.float32, strict=args.strict)
     return values
 

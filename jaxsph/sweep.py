@@ -54,7 +54,8 @@ class Members:
         if any(np.shape(a)[0] != self.m for a in leaves):
             raise ValueError(f"xs: every leaf needs {self.m} members, got {[np.shape(a) for a in leaves]}")
         host = [np.asarray(a)[idx] for a in leaves]
-        arrays = [jax.make_array_from_callback(a.shape, self.sharding, lambda i, a=a: a[i]) for a in host]
+        sharding = self.sharding
+        arrays = [jax.make_array_from_callback(a.shape, sharding, lambda i, a=a: a[i]) for a in host]
         return jax.tree_util.tree_unflatten(tree, arrays)
 
     def map(self, fn):
@@ -90,11 +91,11 @@ def sweep(fn, xs, devices=None, chunk: int = 8, progress=None):
         raise ValueError(f"xs: every leaf needs the same number of members (> 0), got {[np.shape(a) for a in leaves]}")
     devices = tuple(jax.devices() if devices is None else devices)
     per_call = len(devices) * chunk
-    run = Members(per_call, devices).map(fn)
+    part = Members(per_call, devices)
+    run = part.map(fn)
     outs = []
     for start in range(0, m, per_call):
         idx = np.minimum(np.arange(start, start + per_call), m - 1)  # the last call padded with the last member
-        part = Members(per_call, devices)
         outs.append(part.get(run(part.put(jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], xs)))))
         if progress:
             progress(f"  sweep: {min(start + per_call, m)}/{m} members")

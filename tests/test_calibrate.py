@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph.calibrate import PARAMETERS, calibrate, latin_hypercube, objective
+from jaxsph.calibrate import PARAMETERS, calibrate, gradient_check, latin_hypercube, objective
 from jaxsph.cli import main
 
 FIT = ("gate_speed", "nu", "kernel_weight")
@@ -30,12 +30,7 @@ def test_low_pass_leaves_the_run_unchanged(short):
 
 
 def _central(loss, u0, step):
-    out = []
-    for i in range(len(u0)):
-        e = np.zeros(len(u0))
-        e[i] = step
-        out.append((float(loss(jnp.asarray(u0 + e))) - float(loss(jnp.asarray(u0 - e)))) / (2 * step))
-    return np.asarray(out)
+    return np.asarray(gradient_check(loss, np.ones(len(u0)), u0, step)["fd"])
 
 
 def test_gradients_on_a_short_run_against_finite_differences(short):
