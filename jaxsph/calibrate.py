@@ -39,6 +39,7 @@ from .kernels import Kernel
 from .neighbours import build_neighbours
 from .operators import gather, make_pairs
 from .particles import FLUID
+from .pressure import SOLUTION
 from .simulate import rollout
 from .step import Params, State, kernel_and_h, make_step, with_neighbours
 from .sweep import sweep
@@ -94,6 +95,9 @@ def low_pass(particles, radius, grid):
 
 #: the ridge on the slope of ``low_pass``'s fit, relative to the weights' sum (offsets in units of h)
 RIDGE = 0.05
+#: what reverse mode keeps of a frame's forward pass besides its start (``jax.checkpoint``): the PPE solution
+#: of every step, so that recomputing the frame skips the CG solves
+CHECKPOINT_POLICY = jax.checkpoint_policies.save_only_these_names(SOLUTION)
 
 
 class FrontModel(eqx.Module):
@@ -136,7 +140,7 @@ class FrontModel(eqx.Module):
             return state, (smooth_front(state.particles.pos, state.particles.kind, dr), flags)
 
         if self.checkpoint:
-            frame = jax.checkpoint(frame)
+            frame = jax.checkpoint(frame, policy=CHECKPOINT_POLICY)
         _, (fronts, (ovf, conv, its)) = jax.lax.scan(frame, state, jnp.arange(len(self.t) - 1))
         f0 = smooth_front(P0.pos, P0.kind, dr)
         info = {"overflow": jnp.any(ovf), "cg_converged": jnp.all(conv), "max_cg_iterations": jnp.max(its)}

@@ -36,6 +36,7 @@ every ``Physics.coarse_every`` steps and reuses it in between (``assemble_ppe(co
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -43,13 +44,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.ad_checkpoint import checkpoint_name
 from jaxtyping import Array, Bool, Float, Int
 
 from .operators import Pairs, gather, laplacian_weights
 from .particles import DUMMY, FLUID, WALL
 from .surface import SurfaceRows
 
-__all__ = ["PoissonSystem", "unknowns", "Aggregates", "make_aggregates", "coarse_aggregates", "coarse_inverse", "assemble_ppe",
+#: the name of the PPE solution under ``jax.checkpoint`` (``jax.checkpoint_policies.save_only_these_names``):
+#: a checkpointed rollout that saves it recomputes a step without its CG solve
+SOLUTION = "ppe_solution"
+
+__all__ = ["PoissonSystem", "SOLUTION", "unknowns", "Aggregates", "make_aggregates", "coarse_aggregates", "coarse_inverse", "assemble_ppe",
            "solve_ppe", "pcg", "SolveInfo"]
 
 
@@ -338,26 +344,50 @@ def solve_ppe(system: PoissonSystem, b, x0, tol: float = 1e-5, maxiter: int = 10
     ``method="pcg"`` (default): the preconditioned CG above (``PoissonSystem.precondition``: Jacobi,
     plus the coarse correction when the system has one), which reports its iteration count.
     ``method="jax"``: the same preconditioned problem through ``jax.scipy.sparse.linalg.cg``, which does not
-    report iterations (``iterations = -1``). Either is wrapped in ``lax.custom_linear_solve(symmetric=True)``
-    so that gradients are taken implicitly: one adjoint solve with the same, symmetric, operator, started from
-    zero (the forward start ``x0`` is a pressure, not a guess of the cotangent's solution; from it a zero
-    cotangent would iterate on 0/0).
+    report iterations (``iterations = -1``).
+
+    Derivatives are implicit (``implicit_solution``): the solve itself is not differentiated, and its
+    solution carries the name ``SOLUTION``, so a checkpointed rollout that saves it (``calibrate``) recomputes
+    a step in reverse mode without solving again.
     """
     if method not in ("pcg", "jax"):
         raise ValueError(f"method: unknown PPE solver {method!r}; allowed: 'pcg', 'jax'")
-
-    def solve(mv, rhs, start):
-        if method == "pcg":
-            x, k, res = pcg(mv, rhs, start, system.precondition, tol, maxiter)
-            return x, (k, res)
-        x, _ = jax.scipy.sparse.linalg.cg(mv, rhs, x0=start, tol=tol, atol=0.0, maxiter=maxiter,
-                                          M=system.precondition)
-        res = jnp.linalg.norm(rhs - mv(x)) / jnp.maximum(jnp.linalg.norm(rhs), jnp.finfo(rhs.dtype).tiny)
-        return x, (jnp.asarray(-1, jnp.int32), res)
-
     x0 = jnp.where(system.active, x0, 0.0)
-    u, (k, res) = lax.custom_linear_solve(system.matvec, b, lambda mv, rhs: solve(mv, rhs, x0),
-                                          lambda mv, rhs: solve(mv, rhs, jnp.zeros_like(rhs)),
-                                          symmetric=True, has_aux=True)
+    u, (k, res) = _solve(lax.stop_gradient(system), lax.stop_gradient(b), lax.stop_gradient(x0), tol, maxiter,
+                         method)
+    u = implicit_solution(system, b, checkpoint_name(u, SOLUTION), tol, maxiter, method)
     info = SolveInfo(jnp.asarray(k, jnp.int32), res, res <= tol * 1.0001)
     return system.expand(u), info
+
+
+def _solve(system: PoissonSystem, b, x0, tol: float, maxiter: int, method: str, matvec=None):
+    """``(x, (iterations, |r| / |b|))`` of ``A x = b`` from ``x0`` by ``method`` (see ``solve_ppe``)."""
+    mv = system.matvec if matvec is None else matvec
+    if method == "pcg":
+        x, k, res = pcg(mv, b, x0, system.precondition, tol, maxiter)
+        return x, (k, res)
+    x, _ = jax.scipy.sparse.linalg.cg(mv, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=system.precondition)
+    res = jnp.linalg.norm(b - mv(x)) / jnp.maximum(jnp.linalg.norm(b), jnp.finfo(b.dtype).tiny)
+    return x, (jnp.asarray(-1, jnp.int32), res)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5))
+def implicit_solution(system: PoissonSystem, b, u, tol: float, maxiter: int, method: str):
+    """``u``, the solution of ``A(system) u = b``, with the derivative of the exact solution:
+    ``du = A^-1 (db - dA u)`` (a symmetric ``lax.custom_linear_solve``, so reverse mode takes one adjoint solve
+    with the same operator, started from zero). The value passed as ``u`` is not differentiated."""
+    return u
+
+
+@implicit_solution.defjvp
+def _implicit_solution_jvp(tol, maxiter, method, primals, tangents):
+    system, b, u = primals
+    d_system, db, _ = tangents
+    _, dAu = jax.jvp(lambda s: s.matvec(u), (system,), (d_system,))
+    sys_c = lax.stop_gradient(system)
+
+    def solve(mv, rhs):
+        return _solve(sys_c, rhs, jnp.zeros_like(rhs), tol, maxiter, method, mv)[0]
+
+    du = lax.custom_linear_solve(sys_c.matvec, db - dAu, solve, solve, symmetric=True)
+    return u, du

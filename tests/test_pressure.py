@@ -133,6 +133,47 @@ def test_adjoint_of_a_warm_started_solve_is_finite_for_a_zero_cotangent(method):
                                atol=1e-6 * float(jnp.max(jnp.abs(expected))))
 
 
+def test_solution_derivative_in_the_operator_matches_central_differences():
+    """The implicit derivative of ``solve_ppe`` with respect to the operator's weights, ``du = -A^-1 (dA) u``, in both
+    modes: the directional derivative of ``sum(w p)`` along a symmetric perturbation of the weights ``a`` (forward and
+    reverse mode) equals central differences of converged solves to 1e-5. Catches a dropped or sign-flipped ``dA u``
+    term of ``pressure.implicit_solution`` (the gradient with respect to the right-hand side alone would still pass)."""
+    scene, P, system, b, free = _system()
+    rng = np.random.default_rng(1)
+    w = jnp.asarray(rng.normal(size=b.shape))
+    da = jnp.asarray(rng.uniform(0.5, 1.5, system.a.shape)) * system.a
+
+    def f(eps):
+        s = eqx.tree_at(lambda q: (q.a, q.a_sum), system, (system.a + eps * da, system.a_sum + eps * da.sum(1)))
+        return jnp.sum(w * solve_ppe(s, b, jnp.zeros_like(b), tol=1e-13, maxiter=4000)[0])
+
+    eps = 1e-4
+    fd = (f(eps) - f(-eps)) / (2 * eps)
+    fwd = jax.jvp(f, (0.0,), (1.0,))[1]
+    rev = jax.grad(f)(0.0)
+    assert abs(float(fd)) > 1e-3 * float(jnp.max(jnp.abs(w)))  # the perturbation moves the solution
+    np.testing.assert_allclose([float(fwd), float(rev)], [float(fd)] * 2, rtol=1e-5)
+
+
+def test_checkpointed_rollout_saves_the_solution_instead_of_solving_again():
+    """Under ``jax.checkpoint`` with ``save_only_these_names(SOLUTION)`` the reverse pass of a step solves only the
+    adjoint system: its jaxpr has one CG loop fewer than without the policy. Catches a solve whose differentiated
+    path does not go through the named solution (reverse mode would run every CG solve twice)."""
+    from jaxsph.pressure import SOLUTION
+
+    scene, P, system, b, free = _system()
+
+    def f(scale, policy):
+        solve = jax.checkpoint(lambda s: solve_ppe(eqx.tree_at(lambda q: q.a, system, system.a * s), b,
+                                                   jnp.zeros_like(b), tol=1e-8)[0], policy=policy)
+        return jnp.sum(solve(scale) ** 2)
+
+    def loops(policy):
+        return str(jax.make_jaxpr(jax.grad(lambda s: f(s, policy)))(1.0)).count("while[")
+
+    assert loops(jax.checkpoint_policies.save_only_these_names(SOLUTION)) == loops(None) - 1
+
+
 @pytest.mark.parametrize("gate", [False, True])
 def test_coarse_correction_is_galerkin_and_spd(gate):
     """The two-level preconditioner: A_c equals Z^T A Z of the materialised operator, M^-1 is symmetric
