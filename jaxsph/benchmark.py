@@ -1,6 +1,6 @@
 """Performance benchmark (``jaxsph benchmark`` / ``python experiments/benchmark.py``).
 
-Five parts, each a table in ``benchmark.md`` and a section of ``benchmark.json``:
+Parts, each a table in ``benchmark.md`` and a section of ``benchmark.json``:
 
 - **runs**: case 1 and case 2 at dr = 0.003/0.004/0.006/0.008 to their standard end times (0.42 s,
   0.35 s): run time without compilation (median of ``--repeats``), compile time, steps, CG iterations
@@ -14,7 +14,9 @@ Five parts, each a table in ``benchmark.md`` and a section of ``benchmark.json``
   in this process, as ratios to the default; the YNNPACK switch runs in a subprocess because an XLA
   flag cannot change once the backend exists;
 - **scaling**: a dam break made wider at fixed dr (about 1,000 to 100,000 particles): time per step
-  and per particle, CG iterations, compiled memory; fitted exponents of time and memory against N.
+  and per particle, CG iterations, compiled memory; fitted exponents of time and memory against N;
+- **peers** (only with ``--only peers``): case 1 at dr = 0.004 and 0.003 to 0.42 s, jaxsph at its defaults
+  beside the peer codes of ``peers`` (SPlisHSPlasH DFSPH from the optional extra ``.[peers]``), in one call.
 
 The machine is noisy: every time is a median, and every comparison is a ratio measured in one run.
 """
@@ -34,7 +36,7 @@ import numpy as np
 from .models import PAPER_SOURCE_AND_SURFACE
 from .simulate import CFL_DEFAULT, CFL_RANGE
 
-__all__ = ["add_arguments", "run_from_args", "runs_table", "breakdown", "levers", "scaling"]
+__all__ = ["add_arguments", "run_from_args", "runs_table", "breakdown", "levers", "scaling", "peers"]
 
 SPACINGS = (0.003, 0.004, 0.006, 0.008)
 CASES = ("koshizuka-oka", "cruchaga")
@@ -211,7 +213,11 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
 
 #: the parts of a benchmark run (``--only``); ``models`` times case 1 at dr = 0.003 with the defaults and with the
 #: paper's source and surface (``models.PAPER_SOURCE_AND_SURFACE``) in the same call
-PARTS = ("runs", "models", "largest-step", "breakdown", "levers", "scaling")
+PARTS = ("runs", "models", "largest-step", "breakdown", "levers", "scaling", "peers")
+#: the parts of a run without ``--only``: ``peers`` needs the optional extra and runs only when asked for
+DEFAULT_PARTS = PARTS[:-1]
+#: the spacings of the side-by-side runs against the peers (``peers``)
+PEER_SPACINGS = (0.004, 0.003)
 #: the largest Courant number ``simulate`` accepts for the default PPE source
 LARGEST_CFL = CFL_RANGE["continuity"][1]
 #: case 1 at dr = 0.003 is also timed at these Courant numbers (``largest-step``): the limit of the enforced range
@@ -353,6 +359,30 @@ def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 20,
             "exponent_memory": slope([r["memory_bytes"] or 0 for r in rows])}
 
 
+def peers(repeats: int = 3, quick: bool = False, progress=print) -> dict:
+    """Case 1 at ``PEER_SPACINGS`` to 0.42 s: jaxsph at its defaults (median of ``repeats``) and the peer codes
+    (``peers.peers_table``, one run each), in this one call. ``quick``: nothing is run (the peers are never
+    part of the test suite)."""
+    from . import peers as peer_codes
+
+    if quick:
+        return {"note": "peers are not run with --quick", "rows": []}
+    progress("[benchmark] peers: jaxsph at its defaults")
+    rows = [{**r, "peer": "jaxsph (defaults, float64)", "threads": os.cpu_count(), "note": None}
+            for r in runs_table(cases=("koshizuka-oka",), spacings=PEER_SPACINGS, repeats=repeats, progress=progress)]
+    progress("[benchmark] peers: the other codes")
+    rows += peer_codes.peers_table(PEER_SPACINGS, progress=progress)
+    return {"note": None, "rows": sorted(rows, key=lambda r: (-r["dr"], r["peer"] != rows[0]["peer"]))}
+
+
+def _peers_markdown(p: dict) -> list[str]:
+    from .peers import markdown
+
+    out = ["\n## Case 1 to 0.42 s beside other SPH codes (same lattice, front = max x + dr/2, wall time without "
+           "setup and compilation; one run)\n"]
+    return out + [p["note"] or markdown(p["rows"])]
+
+
 def _markdown(res: dict) -> str:
     m = res["machine"]
     out = [f"# Benchmark\n\nMachine: {m['cpus']} CPU cores ({m['processor']}), {m['platform']}; jax {m['jax']}, "
@@ -426,6 +456,8 @@ def _markdown(res: dict) -> str:
         out.append(f"\nFitted exponents against N: time per step {fmt(s['exponent_time_per_step'])}, time per CG "
                    f"iteration {fmt(s['exponent_time_per_cg_iteration'])}, CG iterations "
                    f"{fmt(s['exponent_cg_iterations'])}, memory {fmt(s['exponent_memory'])}.")
+    if res.get("peers"):
+        out += _peers_markdown(res["peers"])
     out.append(f"\nPeak resident memory of the benchmark process: {res['peak_rss_mib']:.0f} MiB.")
     return "\n".join(out) + "\n"
 
@@ -435,7 +467,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="tiny sizes and short runs (the test-suite subset)")
     p.add_argument("--repeats", type=int, default=3, help="repeats per timing (medians are reported)")
     p.add_argument("--only", choices=PARTS, nargs="+", default=None,
-                   help="run only these parts")
+                   help="run only these parts (default: all but peers; peers needs pip install -e '.[peers]')")
     p.add_argument("--out", default="experiments/results", help="directory for benchmark.json / benchmark.md")
 
 
@@ -451,7 +483,7 @@ def run_from_args(args) -> int:
 
     if not (isinstance(args.repeats, int) and 1 <= args.repeats <= 50):
         raise ValueError(f"repeats: {args.repeats!r} outside the allowed range [1, 50]")
-    parts = set(args.only or PARTS)
+    parts = set(args.only or DEFAULT_PARTS)
     t0 = time.perf_counter()
     path = os.path.join(args.out, "benchmark.json")
     res = {}
@@ -494,6 +526,8 @@ def run_from_args(args) -> int:
         widths = (0.05, 0.1, 0.2) if args.quick else (0.05, 0.146, 0.4, 1.2, 2.7, 5.5)
         res["scaling"] = scaling(widths, dr=0.01 if args.quick else 0.004, n_steps=3 if args.quick else 20,
                                  repeats=1 if args.quick else args.repeats)
+    if "peers" in parts:
+        res["peers"] = peers(args.repeats, args.quick)
     res["wall_s"] = time.perf_counter() - t0
     res["parts_run"] = sorted(parts)
     res["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -26,3 +26,20 @@ def test_benchmark_quick_breakdown_and_scaling(tmp_path):
     assert not any(r["overflow"] for r in s["rows"])
     md = (tmp_path / "benchmark.md").read_text()
     assert "## Scaling" in md and "## One step" in md and "Fitted exponents" in md
+
+
+def test_peers_never_run_in_quick_mode_and_a_missing_peer_is_a_note(tmp_path, monkeypatch):
+    """``benchmark --quick --only peers`` runs no peer (they are never part of the test suite) and says so; a peer that
+    is not installed gives a row with a note and no numbers instead of an exception. Catches a quick mode that starts
+    the peers' subprocesses, or a missing package that raises."""
+    import importlib.util
+
+    from jaxsph import peers
+
+    assert main(["benchmark", "--quick", "--only", "peers", "--repeats", "1", "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "benchmark.json").read_text())
+    assert res["peers"]["rows"] == [] and "not run" in res["peers"]["note"]
+    assert "not run with --quick" in (tmp_path / "benchmark.md").read_text()
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None)
+    for row in (peers.run_dfsph(0.004), peers.run_sisph(0.004)):
+        assert row["note"] and "not installed" in row["note"] and row["runtime_s"] is None
