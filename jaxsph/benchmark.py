@@ -84,6 +84,7 @@ def _run_record(result, runtimes) -> dict:
         "cg_median": s["cg"]["median"], "cg_max": s["cg"]["max"], "cg_unconverged": s["cg"]["unconverged_steps"],
         "density_error_max": s["density_error_max"],
         "density_error_mean_max": float(np.max(result.steps["density_error_mean"])),
+        "density_error_mean_time": float(np.mean(result.steps["density_error_mean"])),
         "front_mre": _front_mre(result), "completed": s["completed"], "notes": s["notes"],
         "fluid_removed": s["fluid_removed"], "fluid_over_walls": s["fluid_over_walls"],
         "wall_stops": s["fluid_wall_stops"], "energy_gain": energy_gain(result),
@@ -222,6 +223,9 @@ PEER_SPACINGS = (0.004, 0.003)
 LARGEST_CFL = CFL_RANGE["continuity"][1]
 #: case 1 at dr = 0.003 is also timed at these Courant numbers (``largest-step``): the limit of the enforced range
 LARGER_CFLS = (LARGEST_CFL,)
+#: the jaxsph runs of ``peers``: the defaults, and the largest accepted Courant number with CG tolerance 1e-3
+PEER_JAXSPH = (("jaxsph (defaults, float64)", {}),
+               ("jaxsph (cfl 0.35, tol 1e-3, float64)", {"cfl": LARGEST_CFL, "tol": 1e-3}))
 
 LEVERS = (
     (f"default (two-level PCG, tol 1e-5, cfl {CFL_DEFAULT['continuity']}, no tension, float64, coarse matrix every "
@@ -360,26 +364,41 @@ def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 20,
 
 
 def peers(repeats: int = 3, quick: bool = False, progress=print) -> dict:
-    """Case 1 at ``PEER_SPACINGS`` to 0.42 s: jaxsph at its defaults (median of ``repeats``) and the peer codes
-    (``peers.peers_table``, one run each), in this one call. ``quick``: nothing is run (the peers are never
-    part of the test suite)."""
+    """Case 1 at ``PEER_SPACINGS`` to 0.42 s: the jaxsph runs of ``PEER_JAXSPH`` and the peer codes
+    (``peers.peers_table``) in this one call, ``repeats`` rounds per spacing with every code once in each round
+    (a drift of the machine's speed then reaches all of them); each row's ``runtime_s`` is its median. ``quick``:
+    nothing is run (the peers are never part of the test suite)."""
     from . import peers as peer_codes
 
     if quick:
         return {"note": "peers are not run with --quick", "rows": []}
-    progress("[benchmark] peers: jaxsph at its defaults")
-    rows = [{**r, "peer": "jaxsph (defaults, float64)", "threads": os.cpu_count(), "note": None}
-            for r in runs_table(cases=("koshizuka-oka",), spacings=PEER_SPACINGS, repeats=repeats, progress=progress)]
-    progress("[benchmark] peers: the other codes")
-    rows += peer_codes.peers_table(PEER_SPACINGS, progress=progress)
-    return {"note": None, "rows": sorted(rows, key=lambda r: (-r["dr"], r["peer"] != rows[0]["peer"]))}
+    rounds: dict = {}
+    for dr in PEER_SPACINGS:
+        for k in range(repeats):
+            progress(f"[benchmark] peers: dr = {dr:g}, round {k + 1}/{repeats}")
+            for label, kw in PEER_JAXSPH:
+                r = runs_table(cases=("koshizuka-oka",), spacings=(dr,), repeats=1, progress=progress, **kw)[0]
+                rounds.setdefault((label, dr), []).append({**r, "peer": label, "threads": os.cpu_count(), "note": None})
+            for row in peer_codes.peers_table((dr,), progress=progress):
+                rounds.setdefault((row["peer"], dr), []).append(row)
+    return {"note": None, "rows": [_median_row(rs) for rs in rounds.values()]}
+
+
+def _median_row(rows: list[dict]) -> dict:
+    """The last of one code's rows at one spacing, with ``runtime_s`` the median of all rows' (``runtimes_s`` each)."""
+    times = [r["runtime_s"] for r in rows if r["runtime_s"] is not None]
+    med = float(np.median(times)) if times else None
+    out = {**rows[-1], "runtime_s": med, "runtimes_s": times}
+    if med is not None and out.get("steps"):
+        out["ms_per_step"] = 1e3 * med / out["steps"]
+    return out
 
 
 def _peers_markdown(p: dict) -> list[str]:
     from .peers import markdown
 
     out = ["\n## Case 1 to 0.42 s beside other SPH codes (same lattice, front = max x + dr/2, wall time without "
-           "setup and compilation; one run)\n"]
+           "setup and compilation; medians of rounds that run every code once, range in brackets)\n"]
     return out + [p["note"] or markdown(p["rows"])]
 
 

@@ -282,11 +282,18 @@ def _line(r: dict) -> str:
 
 
 def markdown(rows) -> str:
-    """A markdown table of ``peers_table`` rows: peer, dr [m], threads, steps, wall time [s], front MRE [%], note."""
-    out = ["| peer | dr | threads | steps | wall s | front MRE % | note |", "|---|---|---|---|---|---|---|"]
+    """A markdown table of ``peers_table`` rows: peer, dr [m], threads, steps, wall time [s], front MRE [%], the
+    time-mean of the mean density error [%] (jaxsph rows only), note; a row with several ``runtimes_s`` shows their
+    range after the median."""
+    out = ["| peer | dr | threads | steps | wall s | front MRE % | mean density error % | note |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        dens = r.get("density_error_mean_time")
+        times = r.get("runtimes_s") or []
+        spread = f" ({min(times):.1f}-{max(times):.1f})" if len(times) > 1 else ""
         out.append(f"| {r['peer']} | {r['dr']:g} | {r['threads']} | {_fmt(r['steps'], 'd')} | "
-                   f"{_fmt(r['runtime_s'], '.2f')} | {_fmt(r['front_mre'], '.2f')} | {r['note'] or ''} |")
+                   f"{_fmt(r['runtime_s'], '.2f')}{spread} | {_fmt(r['front_mre'], '.2f')} | "
+                   f"{_fmt(None if dens is None else 100 * dens, '.2f')} | {r['note'] or ''} |")
     return "\n".join(out) + "\n"
 
 
