@@ -391,6 +391,8 @@ def _median_row(rows: list[dict]) -> dict:
     out = {**rows[-1], "runtime_s": med, "runtimes_s": times}
     if med is not None and out.get("steps"):
         out["ms_per_step"] = 1e3 * med / out["steps"]
+        if "particle_steps_per_s" in out:  # the jaxsph rows (``_run_record``)
+            out["particle_steps_per_s"] = out["particles"] * out["steps"] / med
     return out
 
 
