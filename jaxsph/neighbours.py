@@ -18,7 +18,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["Grid", "Neighbours", "build_neighbours", "brute_force_neighbours", "make_grid"]
+__all__ = ["Grid", "Neighbours", "build_neighbours", "brute_force_neighbours", "make_grid", "compact"]
 
 
 class Grid(eqx.Module):
@@ -159,19 +159,28 @@ def build_neighbours(pos: Float[Array, "n 2"], mask: Bool[Array, " n"], radius, 
     before = within[..., -1] @ jnp.triu(jnp.ones((9, 9), jnp.float32), 1)  # (n, 9) exclusive
     rank = (within + before[..., None]).reshape(n, -1).astype(jnp.int32) - 1
     count = rank[:, -1] + 1
-    # scattered into a flat (n (kmax + 1),) array, the rejected and the overflowing into each row's last
-    # slot (a flat scatter is faster than a 2-d one on XLA:CPU)
-    dest = jnp.arange(n)[:, None] * (kmax + 1) + jnp.where(ok & (rank < kmax), rank, kmax)
-    idx = jnp.full((n * (kmax + 1),), n, jnp.int32).at[dest.reshape(-1)].set(
-        jnp.where(ok, cand, n).reshape(-1), mode="promise_in_bounds").reshape(n, kmax + 1)
     return Neighbours(
-        idx=idx[:, :kmax],
+        idx=compact(ok, rank, cand, kmax, n),
         count=count,
         cell_overflow=jnp.max(counts[: grid.n_cells]) > cap,
         neighbour_overflow=jnp.max(count) > kmax,
         outside=jnp.any(mask & ~inside),
         radius_too_large=jnp.asarray(radius > grid.cell),
     )
+
+
+def compact(keep: Bool[Array, "m c"], rank: Int[Array, "m c"], values: Array, width: int, fill) -> Array:
+    """``(m, width)``: each row's kept ``values`` at the slots ``rank`` gives them (``rank`` counts the kept entries
+    before each one), ``fill`` in the slots left over; kept entries ranked ``width`` or later are dropped.
+
+    The entries are scattered into a flat ``(m (width + 1),)`` array whose last slot of each row takes the
+    rejected and the dropped ones (a flat scatter is faster than a 2-d one or a sort on XLA:CPU).
+    """
+    m = keep.shape[0]
+    dest = jnp.arange(m)[:, None] * (width + 1) + jnp.where(keep & (rank < width), rank, width)
+    out = jnp.full((m * (width + 1),), fill, values.dtype).at[dest.reshape(-1)].set(
+        jnp.where(keep, values, fill).reshape(-1), mode="promise_in_bounds")
+    return out.reshape(m, width + 1)[:, :width]
 
 
 def _order_by_cell(cell_id: Int[Array, " n"], n_cells: int) -> Int[Array, " n"]:

@@ -64,9 +64,9 @@ class PoissonSystem(eqx.Module):
 
     Attributes:
         idx: ``(n, k)`` neighbour indices;  a: ``(n, k)`` symmetric Laplacian weights.
-        cols: ``(n, k)`` the unknown that carries each neighbour's pressure (``owner[idx]``; ``n`` where
-            that is not an unknown), so that ``(L P u)_i`` reads ``u`` with one gather per pair instead
-            of two (composing ``expand`` into the pair gather; docs/performance.md).
+        cols: ``(n, k)`` the particle that carries each neighbour's pressure (``owner[idx]``; ``n`` on empty
+            slots), so that ``(L P u)_i`` reads ``P u`` with one gather per pair instead of two (composing
+            ``expand`` into the pair gather; docs/performance.md).
         owner: ``(n,)`` the unknown that carries particle ``i``'s pressure (itself, or a dummy's wall).
         active: ``(n,)`` True for unknowns (fluid/wall particles off the free surface).
         diag: ``(n,)`` the exact diagonal of ``A`` (for the Jacobi preconditioner).
@@ -115,13 +115,13 @@ class PoissonSystem(eqx.Module):
         return q if self.ext is None else self.ext.transpose(q)
 
     def matvec(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
-        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather
-        where ``P`` has no surface rows)."""
+        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather per
+        pair: ``p_j = P u`` at a neighbour is read at ``cols``, not through ``owner``)."""
+        own = jnp.where(self.active, u, 0.0)
         if self.ext is not None:
-            return jnp.where(self.active, self.fold_t(self.laplacian(self.expand(u))), u)
-        own = _unknown_of(self.active, self.owner)
-        lpu = self.a_sum * gather(u, own) - jnp.sum(self.a * gather(u, self.cols), axis=1)
-        return jnp.where(self.active, self.fold(lpu), u)
+            own = self.ext.apply(own)
+        lpu = self.a_sum * gather(own, self.owner) - jnp.sum(self.a * gather(own, self.cols), axis=1)
+        return jnp.where(self.active, self.fold_t(lpu), u)
 
     def precondition(self, r: Float[Array, " n"]) -> Float[Array, " n"]:
         """``M^-1 r``: Jacobi ``D^-1 r``, plus ``Z A_c^-1 Z^T r`` when a coarse space is present."""
@@ -131,12 +131,6 @@ class PoissonSystem(eqx.Module):
         nc = self.coarse_inv.shape[0]
         rc = jax.ops.segment_sum(r, self.agg, num_segments=nc + 1)[:nc]
         return z + gather(self.coarse_inv @ rc, self.agg)
-
-
-def _unknown_of(active: Bool[Array, " n"], owner: Int[Array, " n"]) -> Int[Array, " n"]:
-    """``(n,)`` the unknown that carries each particle's pressure (``owner``), ``n`` where that is not an
-    unknown (free surface, dry wall, padding): a gather at it reads ``p = P u``."""
-    return jnp.where(gather(active, owner), owner, owner.shape[0])
 
 
 class Aggregates(eqx.Module):
@@ -285,7 +279,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         b = b + ext.scatter(e * gather(jnp.broadcast_to(fold, b.shape) * b, ext.rows)[:, None])
     diag = jnp.where(active, diag, 1.0)
     b = jnp.where(active, b, 0.0)
-    cols = jnp.where(pairs.valid, gather(_unknown_of(active, owner), pairs.idx), n)
+    cols = jnp.where(pairs.valid, gather(owner, pairs.idx), n)
     system = PoissonSystem(pairs.idx, a, cols, owner, active, diag, a_sum, ext=ext)
     if boxes is not None:
         if coarse_inv is None:

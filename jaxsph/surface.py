@@ -28,10 +28,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
+from .neighbours import compact
 from .operators import Pairs, gather
 from .particles import FLUID, WALL
 
@@ -69,12 +69,12 @@ class SurfaceRows(eqx.Module):
 
     Attributes:
         rows: ``(S,)`` the particle of each row (``n`` for an unused row); ``S`` is the static capacity.
-        slots: ``(S, d)`` the neighbour slot (in ``Pairs``) of each kept entry, the largest weights first.
+        slots: ``(S, d)`` the neighbour slot (in ``Pairs``) of each kept entry, in slot order (0 in an empty one).
         cols: ``(S, d)`` the neighbour in each kept slot (``n`` for an empty one).
         e: ``(S, d)`` the weights (zero on empty slots and on rows without donors, which keep p = 0).
         z: ``(S,)`` the tapered kernel weight of the ``weigh`` particles below each row's particle.
         overflow: more surface particles than rows (``S``); the rows beyond it are missing.
-        donor_overflow: a row with more donors than ``d`` slots (the smallest weights are missing).
+        donor_overflow: a row with more donors than ``d`` slots (those in its last slots are missing).
         n: the number of particles (static).
     """
 
@@ -148,10 +148,13 @@ def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, 
     e = jnp.where(has[:, None], w * delta / jnp.maximum(d, delta) / jnp.where(has, z, 1.0)[:, None], 0.0)
     if weigh is not None:
         z = jnp.sum(jnp.where(gather(weigh, cols), taper, 0.0), axis=1)
-    e_kept, slots = lax.top_k(e, donor_slots(e.shape[1]))
-    cols = jnp.where(e_kept > 0, jnp.take_along_axis(cols, slots, axis=1), n)
-    many = jnp.any(jnp.sum(e > 0, axis=1) > slots.shape[1])
-    return SurfaceRows(rows, slots, cols, e_kept, z, jnp.sum(surface) > capacity, many, n)
+    kept, width = e > 0, donor_slots(e.shape[1])
+    count = jnp.sum(kept, axis=1)
+    slots = compact(kept, jnp.cumsum(kept, axis=1) - 1, jnp.broadcast_to(jnp.arange(e.shape[1]), e.shape), width, 0)
+    filled = jnp.arange(width) < count[:, None]
+    e_kept = jnp.where(filled, jnp.take_along_axis(e, slots, axis=1), 0.0)
+    cols = jnp.where(filled, jnp.take_along_axis(cols, slots, axis=1), n)
+    return SurfaceRows(rows, slots, cols, e_kept, z, jnp.sum(surface) > capacity, jnp.any(count > width), n)
 
 
 def donor_slots(k: int) -> int:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from jaxsph import build_neighbours, make_grid
-from jaxsph.neighbours import brute_force_neighbours
+from jaxsph.neighbours import brute_force_neighbours, compact
 
 
 def _sets(nb):
@@ -77,3 +77,17 @@ def test_packed_cell_sort_is_a_stable_argsort(n_cells):
     cell[::7] = n_cells  # particles outside the grid
     got = np.asarray(_order_by_cell(jnp.asarray(cell, jnp.int32), n_cells))
     np.testing.assert_array_equal(got, np.argsort(cell, kind="stable"))
+
+
+def test_compact_keeps_the_first_entries_in_order():
+    """``compact`` puts each row's kept values, in order, into its first slots and ``fill`` into the rest, and
+    drops the kept values beyond ``width``. Catches a rank off by one (entries shifted or lost) and a rejected
+    value written into a slot."""
+    rng = np.random.default_rng(3)
+    keep = rng.uniform(size=(50, 12)) < 0.4
+    values = rng.integers(0, 1000, size=keep.shape)
+    out = np.asarray(compact(jnp.asarray(keep), jnp.cumsum(jnp.asarray(keep), axis=1) - 1, jnp.asarray(values), 3, -1))
+    for row, k, v in zip(out, keep, values):
+        first = v[k][:3].tolist()
+        assert row.tolist() == first + [-1] * (3 - len(first))
+    assert (keep.sum(axis=1) > 3).any() and (keep.sum(axis=1) < 3).any()  # both cases exercised
