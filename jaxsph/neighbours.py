@@ -174,7 +174,8 @@ def compact(keep: Bool[Array, "m c"], rank: Int[Array, "m c"], values: Array, wi
     before each one), ``fill`` in the slots left over; kept entries ranked ``width`` or later are dropped.
 
     The entries are scattered into a flat ``(m (width + 1),)`` array whose last slot of each row takes the
-    rejected and the dropped ones (a flat scatter is faster than a 2-d one or a sort on XLA:CPU).
+    rejected and the dropped ones (a flat scatter is faster than a 2-d one or a sort on XLA:CPU, and here faster
+    than dropping them by an index out of range).
     """
     m = keep.shape[0]
     dest = jnp.arange(m)[:, None] * (width + 1) + jnp.where(keep & (rank < width), rank, width)

@@ -25,7 +25,6 @@ condition to the surface itself:
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
@@ -100,9 +99,9 @@ class SurfaceRows(eqx.Module):
         return q + self.scatter(self.e * gather(q, self.rows)[:, None])
 
     def scatter(self, v: Float[Array, "S k"]) -> Float[Array, " n"]:
-        """``(n,)`` per-slot values ``v`` summed onto the slots' particles."""
-        n = self.n
-        return jax.ops.segment_sum(v.ravel(), self.cols.ravel(), num_segments=n + 1)[:n]
+        """``(n,)`` per-slot values ``v`` summed onto the slots' particles. Empty slots (``cols = n``) are dropped,
+        not summed into a spare entry: on XLA:CPU the many writes to one spare entry cost 4x the product."""
+        return jnp.zeros((self.n,), v.dtype).at[self.cols.ravel()].add(v.ravel(), mode="drop")
 
     def per_particle(self, v: Float[Array, " S"], fill=0.0) -> Float[Array, " n"]:
         """``(n,)`` the row values ``v`` at their particles, ``fill`` elsewhere."""
