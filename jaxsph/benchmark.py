@@ -35,6 +35,7 @@ import numpy as np
 
 from .models import PAPER_SOURCE_AND_SURFACE
 from .simulate import CFL_DEFAULT, CFL_RANGE
+from .step import TOL
 
 __all__ = ["add_arguments", "run_from_args", "runs_table", "breakdown", "levers", "scaling", "peers"]
 
@@ -223,18 +224,18 @@ PEER_SPACINGS = (0.004, 0.003)
 LARGEST_CFL = CFL_RANGE["continuity"][1]
 #: case 1 at dr = 0.003 is also timed at these Courant numbers (``largest-step``): the limit of the enforced range
 LARGER_CFLS = (LARGEST_CFL,)
-#: the jaxsph runs of ``peers``: the defaults, and the largest accepted Courant number with CG tolerance 1e-3
-PEER_JAXSPH = (("jaxsph (defaults, float64)", {}),
-               ("jaxsph (cfl 0.35, tol 1e-3, float64)", {"cfl": LARGEST_CFL, "tol": 1e-3}))
+#: the jaxsph runs of ``peers``: the defaults
+PEER_JAXSPH = (("jaxsph (defaults, float64)", {}),)
 
 LEVERS = (
-    (f"default (two-level PCG, tol 1e-5, cfl {CFL_DEFAULT['continuity']}, no tension, float64, coarse matrix every "
+    (f"default (two-level PCG, tol {TOL:g}, cfl {CFL_DEFAULT['continuity']}, "
+     "no tension, float64, coarse matrix every "
      "20 steps)", {}),
     ("Jacobi-only PCG", {"coarse": None}),
-    ("CG tol 1e-6", {"tol": 1e-6}),
     ("CG tol 1e-4", {"tol": 1e-4}),
+    ("CG tol 1e-5", {"tol": 1e-5}),
     ("the paper's source and surface (models.PAPER_SOURCE_AND_SURFACE)", PAPER_SOURCE_AND_SURFACE),
-    ("cfl 0.35 (the largest the default source allows)", {"cfl": 0.35}),
+    ("cfl 0.3", {"cfl": 0.3}),
     ("the paper's source and surface at cfl 0.5 (the largest that source allows)",
      {"cfl": 0.5, **PAPER_SOURCE_AND_SURFACE}),
     ("the paper's pressure with tension", {"tension": True}),

@@ -4,18 +4,21 @@ studies use, and the naming of a ``Physics`` by them.
 - The defaults (``step.Physics()``), every scene's model: the continuity source (relaxation 0.3) with the
   extrapolated free surface (module ``surface``), negative pressures set to 0.
 - ``PAPER_METHOD``: the method of the paper (the summation-density source of eq. 14, p = 0 on the surface
-  particles, the pressure keeps its tension); ``reproduce`` runs it.
-- ``PAPER_SOURCE_AND_SURFACE``: the paper's source and free surface without its tension, the model the studies
-  compare the defaults with.
+  particles, the pressure keeps its tension), solved to CG tolerance ``PAPER_TOL``; ``reproduce`` runs it.
+- ``PAPER_SOURCE_AND_SURFACE``: the paper's source and free surface without its tension (CG tolerance
+  ``PAPER_TOL``), the model the studies compare the defaults with.
 - ``PPE_SOURCES`` (``--ppe-source``) and ``SURFACES`` (``--surface``): the choices of the PPE source and of
   the free surface (``step.Physics.source``, ``relaxation``, ``surface``).
 """
 
 from __future__ import annotations
 
-__all__ = ["PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES", "SURFACES", "describe"]
+__all__ = ["PAPER_TOL", "PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES", "SURFACES", "describe"]
 
-PAPER_METHOD = {"tension": True, "source": "density", "surface": "paper"}
+#: the CG tolerance of the paper's method and of its source and surface: the one their comparisons with the defaults
+#: were measured at (their summation-density source is stiff at small steps; ``step.TOL`` is checked for the defaults)
+PAPER_TOL = 1e-5
+PAPER_METHOD = {"tension": True, "source": "density", "surface": "paper", "tol": PAPER_TOL}
 #: ``--ppe-source`` name -> the ``Physics`` options it sets
 PPE_SOURCES = {
     "paper": {"source": "density"},
@@ -27,7 +30,7 @@ SURFACES = {
     "paper": {"surface": "paper"},
     "extrapolated": {"surface": "extrapolated"},
 }
-PAPER_SOURCE_AND_SURFACE = {**PPE_SOURCES["paper"], **SURFACES["paper"]}
+PAPER_SOURCE_AND_SURFACE = {**PPE_SOURCES["paper"], **SURFACES["paper"], "tol": PAPER_TOL}
 
 
 def _named(table: dict, physics, keys) -> str:

@@ -439,6 +439,10 @@ def _figures(sweep: Sweep, runs, refs, kern, out) -> list[str]:
 def _default_model_section(out) -> list[str]:
     """The REPORT's section on the package's default model beside the paper's source and surface, with the numbers
     of ``model.json`` when ``experiments/model.py`` has written it next to the report."""
+    from .models import PAPER_TOL
+    from .simulate import CFL_DEFAULT
+    from .step import TOL
+
     lines = ["## The default model beside the paper's", "",
              "The paper's method cannot hold a tank of water at rest: p = 0 on the surface particles' centres leaves a "
              "flat surface half the force that holds it up. The package's default model (every scene's; "
@@ -450,7 +454,8 @@ def _default_model_section(out) -> list[str]:
              "particles and none on dry walls, and takes the PPE source from the divergence of the predicted velocity plus "
              "half of the continuity density's error per step (a cut-off support below the surface is not read as "
              "expansion; correcting all of it at once overshoots, as the projection is approximate). Negative "
-             "pressures are set to 0; the step runs at CFL 0.3 (the paper's method at 0.2). "
+             f"pressures are set to 0; the step runs at CFL {CFL_DEFAULT['continuity']:g} with CG tolerance {TOL:g} "
+             f"(the paper's method at CFL {CFL_DEFAULT['density']:g} and {PAPER_TOL:g}). "
              "`paper-no-tension` below is `models.PAPER_SOURCE_AND_SURFACE`: the paper's source and surface with "
              "negative pressures set to 0.", ""]
     path = os.path.join(out, "model.json")

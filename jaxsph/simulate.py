@@ -39,7 +39,7 @@ __all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "p
 #: (``Physics.source``): the continuity source is stable and as accurate up to 0.35 (its fronts, energy and
 #: still water: docs/decisions.md); the paper's source keeps the margin of 2.5 below its largest, since its
 #: start-up transient and density error grow with dt
-CFL_DEFAULT = {"density": 0.2, "mixed": 0.2, "continuity": 0.3}
+CFL_DEFAULT = {"density": 0.2, "mixed": 0.2, "continuity": 0.35}
 #: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
 #: ``step.time_step``), ``(low, high)``: below ``low`` the source gains energy (the paper's free-surface
 #: artefact grows like 1/dt^2), up to ``high`` the dam breaks are stable without tension (the stability

@@ -46,7 +46,11 @@ RELAXATION = 0.3
 #: oscillation that gains energy at small time steps and fine spacings (docs/decisions.md)
 DENSITY_CORRECTION = 0.5
 
-__all__ = ["SOURCES", "SURFACES", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
+#: the default relative CG tolerance of the PPE (``Physics.tol``): the front and the density error of the dam
+#: breaks are those of a 100x tighter solve, at 0.6 of its CG iterations (docs/decisions.md)
+TOL = 1e-3
+
+__all__ = ["TOL", "SOURCES", "SURFACES", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
            "time_step", "with_coarse", "kernel_and_h", "with_neighbours", "search"]
 
 
@@ -98,7 +102,7 @@ class Physics(eqx.Module):
     beta: float = eqx.field(static=True, default=0.98)
     viscous: bool = eqx.field(static=True, default=True)
     moving_walls: bool = eqx.field(static=True, default=False)
-    tol: float = eqx.field(static=True, default=1e-5)
+    tol: float = eqx.field(static=True, default=TOL)
     maxiter: int = eqx.field(static=True, default=2000)
     solver: str = eqx.field(static=True, default="pcg")
     coarse: Aggregates | None = eqx.field(static=True, default=None)

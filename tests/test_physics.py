@@ -91,10 +91,10 @@ def case1():
 def test_case1_front_against_the_stored_reference(case1):
     """Case 1 at dr = 0.008 to t = 0.3 s follows the front this engine computed when the reference was
     stored (``tests/data/case1_front_dr0.008.csv``): within 1e-5 m (0.1 % of dr) up to t = 0.2 s and
-    5e-3 m after it, when the front nears the right wall (impact at t ~ 0.26 s). Changing the CG tolerance from
-    1e-5 to 1e-7 moves it by at most 1.1e-8 m up to t = 0.2 s, 1.3e-8 m at 0.24 s and 6.9e-4 m at 0.3 s, so these
-    bounds pass round-off and fail any change to the dynamics (a 20 % weaker pressure gradient moves the front by
-    centimetres). Regenerate the file (``python tests/data/make_reference.py``) only with a deliberate model
+    5e-3 m after it, when the front nears the right wall (impact at t ~ 0.26 s). Summing in another order moves it
+    by at most 9.3e-9 m up to t = 0.2 s and 7.7e-4 m after; changing the CG tolerance from 1e-3 to 1e-4 moves it
+    by 6.4e-5 m up to 0.2 s, so these bounds pass round-off and fail a change to the solver's tolerance or to the
+    dynamics (a 20 % weaker pressure gradient moves the front by centimetres). Regenerate the file (``python tests/data/make_reference.py``) only with a deliberate model
     change."""
     scene, r = case1
     t_ref, x_ref = np.loadtxt(REFERENCE, delimiter=",", comments="#", unpack=True)
