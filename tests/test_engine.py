@@ -107,12 +107,13 @@ def test_surface_rows_overflow_regrows_and_does_not_change_results():
     not reported (the step would run on with p = 0 on them)."""
     scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=0.0)
     g = scene.grid()
-    kw = {"surface": "extrapolated", "source": "continuity", "t_end": 0.05, "progress": False}
+    # a tight CG tolerance: at the default's 1e-3, round-off can end a solve one iteration earlier (1e-8 m)
+    kw = {"surface": "extrapolated", "source": "continuity", "t_end": 0.05, "progress": False, "tol": 1e-10}
     ref = simulate(scene, grid=Grid(g.origin, g.cell, g.shape, g.cell_capacity, g.max_neighbours, 1.0), **kw)
     r = simulate(scene, grid=Grid(g.origin, g.cell, g.shape, g.cell_capacity, g.max_neighbours, 0.02), **kw)
     assert any("surface_share" in n for n in r.notes) and r.grid.surface_share > 0.02
     assert not any("re-allocated" in n for n in ref.notes)
-    # the same sums in another order (round-off: 1e-9 m measured); a missing row moves particles by 1e-5 m and more
+    # the same sums in another order (round-off: 1e-15 m measured); a missing row moves particles by 1e-5 m and more
     np.testing.assert_allclose(np.asarray(r.state.particles.pos), np.asarray(ref.state.particles.pos), atol=1e-8)
 
 

@@ -29,7 +29,7 @@ def _fd(f, x, i, eps):
 @pytest.fixture(scope="module")
 def model():
     scene = dam_break(**SMALL, kernel="cubic+wendland")
-    return front_model(scene, t_end=0.06, dt_out=0.01, tol=1e-12)
+    return front_model(scene, t_end=0.06, dt_out=0.01, cfl=0.3, tol=1e-12)  # 7 steps a frame
 
 
 def test_rollout_gradient_matches_finite_differences(model):
