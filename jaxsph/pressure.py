@@ -92,17 +92,16 @@ class PoissonSystem(eqx.Module):
         """``(n,)`` True where the particle's pressure is an unknown (its own, or its wall particle's)."""
         return gather(self.active, self.owner)
 
+    def _own(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``(n,)`` the pressure each particle carries for itself: ``u`` on unknowns, the extrapolated
+        ``sum_j e_sj u_j`` on a surface row, 0 elsewhere; ``P u`` reads it at ``owner``."""
+        own = jnp.where(self.active, u, 0.0)
+        return own if self.ext is None else self.ext.apply(own)
+
     def expand(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
         """``p = P u``: pressure of every particle (a dummy's from its wall; on the free surface 0, or the
         extrapolated ``sum_j e_sj u_j``)."""
-        own = jnp.where(self.active, u, 0.0)
-        if self.ext is not None:
-            own = self.ext.apply(own)
-        return gather(own, self.owner)
-
-    def laplacian(self, p: Float[Array, " n"]) -> Float[Array, " n"]:
-        """``(L p)_i = sum_j a_ij (p_i - p_j) = (sum_j a_ij) p_i - sum_j a_ij p_j`` for every particle."""
-        return self.a_sum * p - jnp.sum(self.a * gather(p, self.idx), axis=1)
+        return gather(self._own(u), self.owner)
 
     def fold(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
         """``P^T q``: each dummy's entry added to its wall particle's."""
@@ -115,11 +114,9 @@ class PoissonSystem(eqx.Module):
         return q if self.ext is None else self.ext.transpose(q)
 
     def matvec(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
-        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere (``laplacian(expand(u))`` with one gather per
-        pair: ``p_j = P u`` at a neighbour is read at ``cols``, not through ``owner``)."""
-        own = jnp.where(self.active, u, 0.0)
-        if self.ext is not None:
-            own = self.ext.apply(own)
+        """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere, with ``(L p)_i = sum_j a_ij (p_i - p_j)``; one gather
+        per pair: ``p_j = (P u)_j`` at a neighbour is read at ``cols``, not through ``owner``."""
+        own = self._own(u)
         lpu = self.a_sum * gather(own, self.owner) - jnp.sum(self.a * gather(own, self.cols), axis=1)
         return jnp.where(self.active, self.fold_t(lpu), u)
 
