@@ -23,7 +23,7 @@ from .simulate import Interrupted as Interrupted, Result as Result, SimulationEr
 from .simulate import rollout as rollout
 from .simulate import simulate as simulate
 from .step import Params as Params, Physics as Physics, State as State, StepInfo as StepInfo
-from .step import make_step as make_step, time_step as time_step, with_neighbours as with_neighbours
+from .step import make_step as make_step, time_step as time_step, with_coarse as with_coarse
 from .sweep import sweep as sweep
 
 __version__ = "0.1.0"

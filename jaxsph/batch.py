@@ -28,7 +28,7 @@ import numpy as np
 
 from .neighbours import Grid, make_grid
 from .simulate import diagnostics, physics_for, rollout, setup
-from .step import Params, State, make_step, with_neighbours
+from .step import Params, State, make_step, with_coarse
 from .sweep import Members
 
 __all__ = ["BatchResult", "run_spacings"]
@@ -94,8 +94,8 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     physics = physics_for(fine, **{"walls": None, **physics_kw})
     step = make_step(physics, grid, dt)
     params = [Params(s.h_ratio * s.dr / fine.dr, s.nu, s.kernel_weight, length_unit=s.dr) for s in scenes]
-    states = [with_neighbours(State(s.particles(s.h_ratio, cap, None, s.kernel_weight), jnp.zeros(())), physics,
-                              grid, p) for s, p in zip(scenes, params)]
+    states = [with_coarse(State(s.particles(s.h_ratio, cap, None, s.kernel_weight), jnp.zeros(())), physics)
+              for s in scenes]
 
     def frame(state, p):
         state, info = rollout(step, state, p, n_sub)

@@ -194,19 +194,15 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     out["cg_iterations"] = int(info.iterations)
     out["cg_iterations_cold"] = int(info_cold.iterations)
     out["cg_ms_per_iteration"] = out["cg_ms"] / max(1, int(info.iterations))
-    # a viscous step also makes pairs and density at r_t; it searches there too unless it carries the
-    # list of the previous step (``State.neighbours``)
-    searches = 2 if physics.viscous and state.neighbours is None else 1
-    pair_passes = 2 if physics.viscous else 1
-    parts = searches * out["neighbours_ms"] + pair_passes * out["pairs_density_ms"] + out["ppe_assembly_ms"] \
-        - out["pairs_density_ms"] + out["cg_ms"]
+    # one search and one pair pass at r* per step (the viscous term sums over the same pairs)
+    parts = out["neighbours_ms"] + out["ppe_assembly_ms"] + out["cg_ms"]
     out["rest_ms"] = out["step_ms"] - parts
     # the coarse matrix is recomputed once every ``every`` steps: its share of a step, and the mean step
     out["coarse_every"] = every
     out["coarse_share_ms"] = out.get("coarse_ms", 0.0) / every
     out["step_mean_ms"] = out["step_ms"] + out["coarse_share_ms"]
-    out["neighbour_searches_per_step"] = searches
-    out["pair_passes_per_step"] = pair_passes
+    out["neighbour_searches_per_step"] = 1
+    out["pair_passes_per_step"] = 1
     out["particles"] = int(np.sum(np.asarray(P.mask)))
     out["t_state"] = t_state
     out["scene"], out["dr"] = scene.name, scene.dr
@@ -241,7 +237,6 @@ LEVERS = (
     ("the paper's pressure with tension", {"tension": True}),
     ("float32", {"dtype": "float32"}),
     ("one step per compiled call (host round trip every step)", {"dt_out": "dt"}),
-    ("two neighbour searches per step (no carried list)", {"carry_neighbours": False}),
     ("coarse matrix recomputed every step (coarse_every=1; default every 20)", {"coarse_every": 1}),
     ("max_neighbours 30 (1.4x the lattice count + 4)", {"max_neighbours": 30}),
 )
@@ -319,7 +314,7 @@ def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 20,
 
     from .scenes import dam_break
     from .simulate import physics_for, rollout, setup
-    from .step import Params, State, make_step, with_neighbours
+    from .step import Params, State, make_step, with_coarse
 
     rows = []
     for w in widths:
@@ -328,7 +323,7 @@ def scaling(widths, dr: float = 0.004, height: float = 0.292, n_steps: int = 20,
         physics = physics_for(scene)
         _, _, dt = setup(scene, 0.42)
         grid = scene.grid(0.1)
-        state = with_neighbours(State(scene.particles(params.h_ratio), jax.numpy.zeros(())), physics, grid, params)
+        state = with_coarse(State(scene.particles(params.h_ratio), jax.numpy.zeros(())), physics)
         step = make_step(physics, grid, dt)
         t0 = time.perf_counter()
         frame = jax.jit(lambda s, p: rollout(step, s, p, n_steps)).lower(state, params).compile()

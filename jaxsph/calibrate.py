@@ -41,7 +41,7 @@ from .operators import gather, make_pairs
 from .particles import FLUID
 from .pressure import SOLUTION
 from .simulate import rollout
-from .step import Params, State, kernel_and_h, make_step, with_neighbours
+from .step import Params, State, kernel_and_h, make_step, with_coarse
 from .sweep import sweep
 
 __all__ = ["smooth_front", "FrontModel", "front_model", "front_error", "front_loss", "calibrate", "main"]
@@ -125,7 +125,7 @@ class FrontModel(eqx.Module):
         (all solves), ``max_cg_iterations``. ``gate_speed`` [m/s] (may be traced) replaces the scene's."""
         step = make_step(self.physics, self.grid, self.dt)
         P0 = self.scene.particles(params.h_ratio, self.capacity, None, params.kernel_weight, gate_speed)
-        state = with_neighbours(State(P0, jnp.zeros(())), self.physics, self.grid, params)
+        state = with_coarse(State(P0, jnp.zeros(())), self.physics)
         dr = self.scene.dr
         radius = kernel_and_h(self.physics, params)[2]
 

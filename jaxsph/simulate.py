@@ -29,8 +29,7 @@ from .particles import FLUID, PAD
 from .pressure import make_aggregates
 from .probes import check_probes, probe_pressure
 from .scenes import Scene, check_parameters
-from .step import (Params, Physics, State, kernel_and_h, make_step, n_substeps, time_step, with_coarse,
-                   with_neighbours)
+from .step import Params, Physics, State, kernel_and_h, make_step, n_substeps, time_step, with_coarse
 
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "output_interval",
            "CFL_MAX", "CFL_RANGE", "SERIES", "CFL_DEFAULT", "default_cfl"]
@@ -379,7 +378,7 @@ def _progress(msg):
 def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None = None,
              dt_out: float | None = None, cfl: float | None = None, capacity: int | None = None,
              grid: Grid | None = None, snapshot_times=None, progress: bool = True,
-             max_regrow: int = 8, dtype=None, strict: bool = False, carry_neighbours: bool = True,
+             max_regrow: int = 8, dtype=None, strict: bool = False,
              check_cfl: bool = True, probes=(), **physics_kw) -> Result:
     """Run ``scene`` to ``t_end`` (default: the scene's) and return a ``Result``.
 
@@ -398,8 +397,6 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
             is what it is, as the stability suite's probe rows do).
         probes: ``[(x, y), ...]`` [m] pressure probes read after every step (``probes.probe_pressure``),
             after the scene's own (``Scene.probes``); ``Result.probes`` holds their series.
-        carry_neighbours: a viscous step reuses the previous step's neighbour list for its viscous
-            term (``State.neighbours``: one search per step instead of two; the same results).
         physics_kw: ``tol``, ``maxiter``, ``solver``, ``beta``, ``source``, ``relaxation``, ``surface``
             ... of ``Physics``.
     Before building anything it estimates the particle count, steps, memory and run time
@@ -418,16 +415,12 @@ def simulate(scene: Scene, params: Params | None = None, *, t_end: float | None 
         _progress(f"[jaxsph] {scene.name}: {plan.cost.describe()}")
     state = State(scene.particles(plan.params.h_ratio, capacity, dtype, plan.params.kernel_weight),
                   jnp.zeros((), dtype or float))
-    if carry_neighbours:
-        state = with_neighbours(state, plan.physics, grid, plan.params)  # one neighbour search per step
-    else:
-        state = with_coarse(state, plan.physics)
+    state = with_coarse(state, plan.physics)
     if snapshot_times is None:
         snapshot_times = [plan.t_end * k / 3 for k in range(4)]
     snap_frames = {min(plan.n_frames, round(ts / (plan.t_end / plan.n_frames))) for ts in snapshot_times}
     with _deferred_interrupt() as hits:
-        run = _run_frames(scene, plan, state, grid, snap_frames, hits, progress, max_regrow, strict,
-                          carry_neighbours)
+        run = _run_frames(scene, plan, state, grid, snap_frames, hits, progress, max_regrow, strict)
     result = _result(scene, plan, run)
     if run.error:
         result.notes.append("stopped: " + run.error)
@@ -519,7 +512,7 @@ def _frame_fault(info, done: int, n_sub: int, t: float, dt: float, physics: Phys
 
 
 def _run_frames(scene, plan: _Plan, state: State, grid: Grid, snap_frames, hits, progress: bool,
-                max_regrow: int, strict: bool, carry_neighbours: bool) -> _Run:
+                max_regrow: int, strict: bool) -> _Run:
     """The host loop: compile the frame, run frames until ``t_end``, a fault or Ctrl-C (``hits``); a frame
     that exceeded a capacity is thrown away and re-run on a grid grown where it overflowed."""
     physics, params, n_frames, n_sub, dt = plan.physics, plan.params, plan.n_frames, plan.n_sub, plan.dt
@@ -567,8 +560,6 @@ def _run_frames(scene, plan: _Plan, state: State, grid: Grid, snap_frames, hits,
             # grow only the capacity that was exceeded: each one widens every (n, k) array after it
             run.grid = run.grid.grown(bool(info.cell_overflow.any()), bool(info.neighbour_overflow.any()),
                                       bool(info.surface_overflow.any()))
-            if carry_neighbours:
-                run.state = with_neighbours(run.state, physics, run.grid, params)
             regrows += 1
             run.notes.append(f"capacity exceeded near t = {t:.4f} s: re-allocated to cell_capacity="
                              f"{run.grid.cell_capacity}, max_neighbours={run.grid.max_neighbours}, surface_share="

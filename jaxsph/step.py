@@ -2,8 +2,9 @@
 
 One step, eqs. (11)-(16) of the paper:
 
-1. predictor: ``u* = u_t + (nu lap u_t + g) dt`` (viscous term only for a viscous scene), ``r* = r_t + u* dt``;
-2. neighbours and summation density ``rho*`` at ``r*`` (eq. 10); free surface ``rho* < beta rho0`` (eq. 17);
+1. predictor: ``r* = r_t + (u_t + g dt) dt``; neighbours and summation density ``rho*`` at ``r*`` (eq. 10);
+   ``u* = u_t + (nu lap u_t + g) dt``, the viscous term (a viscous scene only) summed over the pairs at ``r*``;
+2. free surface ``rho* < beta rho0`` (eq. 17);
 3. PPE ``div(grad p / rho) = s`` solved matrix-free by CG: the paper's source ``s = (rho0 - rho*) / (rho0 dt^2)``
    (eq. 14), or that of the density integrated by continuity (``Physics.source``);
 4. corrector ``u_{t+1} = u* - (grad p / rho) dt`` (eqs. 13, 15, gradient by eq. 7);
@@ -14,10 +15,14 @@ pressure from the PPE's unknowns (zero half a spacing outside them) and writes e
 ``rho0``, which makes them an adjoint pair: the pressure does no work on a divergence-free flow. The paper's
 (``"paper"``) sets p = 0 on the surface particles and divides by ``rho*``.
 
+The paper's eqs. (11)-(12) evaluate ``nu lap u_t`` at ``r_t`` and move ``r*`` by it too. Here every sum of a
+step runs over one neighbour list, built at ``r*``: ``r*`` leaves out the viscous displacement
+``nu lap u_t dt^2`` (for water about 1e-5 of a spacing per step), and ``lap u_t`` is summed at positions
+``u dt`` (up to 0.3 h) from ``r_t``, a first-order difference like the predictor's own. It saves a second
+search and pair pass per step (docs/performance.md).
+
 Walls and dummies keep their velocity; a moving wall (a gate) is advanced by it. What a scene does not
-need is not traced: no viscosity means no viscous term (and no neighbour search at ``r_t``), no gate
-means no moving-wall update. A viscous step can take its ``r_t`` neighbours from the list the previous
-step built at ``r*`` (``State.neighbours``, started by ``with_neighbours``): one search per step.
+need is not traced: no viscosity means no viscous term, no gate means no moving-wall update.
 """
 
 from __future__ import annotations
@@ -26,7 +31,6 @@ import math
 
 import equinox as eqx
 import jax.numpy as jnp
-from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
@@ -51,7 +55,7 @@ DENSITY_CORRECTION = 0.5
 TOL = 1e-3
 
 __all__ = ["TOL", "SOURCES", "SURFACES", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
-           "time_step", "with_coarse", "kernel_and_h", "with_neighbours", "search"]
+           "time_step", "with_coarse", "kernel_and_h", "search"]
 
 
 class Physics(eqx.Module):
@@ -169,18 +173,12 @@ class State(eqx.Module):
     Attributes:
         particles: the ``Particles``.
         t: time [s].
-        neighbours: ``None``, or the list built at the previous step's predicted positions ``r*``
-            (``with_neighbours`` starts it). A viscous step evaluates its viscous term at ``r_t`` on it instead
-            of searching again: ``r_t - r*_{t-1} = -(g + nu lap u + grad p / rho) dt^2 / 2`` is O(dt^2), so
-            only pairs at the edge of the support, where W and W' vanish, can differ. The step returns its
-            ``r*`` list (without removed particles), or one at ``r_{t+1}`` after a wall-guard stop.
         coarse: ``None``, or the PPE preconditioner's coarse matrix (``CoarseCache``), kept for
-            ``Physics.coarse_every`` steps.
+            ``Physics.coarse_every`` steps (``with_coarse`` starts it).
     """
 
     particles: Particles
     t: Float[Array, ""]
-    neighbours: Neighbours | None = None
     coarse: "CoarseCache | None" = None
 
 
@@ -277,19 +275,6 @@ def search(pos, mask, radius, grid: Grid, params: Params) -> Neighbours:
     return build_neighbours(pos / unit, mask, radius / unit, grid)
 
 
-@eqx.filter_jit
-def with_neighbours(state: State, physics: Physics, grid: Grid, params: Params) -> State:
-    """``state`` with a neighbour list at its positions, to be carried from step to step (see ``State``).
-
-    Only a viscous step uses it (it searches at ``r_t`` for the viscous term); for an inviscid scene the
-    state is returned without a list. Call it again after the grid's capacities change. With
-    ``Physics.coarse_every > 1`` the state also gets a ``CoarseCache``, due in its first step.
-    """
-    P = state.particles
-    nb = search(P.pos, P.mask, kernel_and_h(physics, params)[2], grid, params) if physics.viscous else None
-    return State(P, state.t, nb, with_coarse(state, physics).coarse)
-
-
 def with_coarse(state: State, physics: Physics) -> State:
     """``state`` with a ``CoarseCache`` due in its first step when ``Physics.coarse_every > 1`` (else as is)."""
     if physics.coarse is None or physics.coarse_every == 1:
@@ -297,7 +282,7 @@ def with_coarse(state: State, physics: Physics) -> State:
     nc = physics.coarse.count
     cache = CoarseCache(jnp.zeros((nc, nc), state.particles.pos.dtype),
                         jnp.asarray(physics.coarse_every, jnp.int32))
-    return State(state.particles, state.t, state.neighbours, cache)
+    return State(state.particles, state.t, cache)
 
 
 def make_step(physics: Physics, grid: Grid, dt: float):
@@ -307,29 +292,23 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         P = state.particles
         kernel, h, radius = kernel_and_h(physics, params)
         gvec = jnp.array([0.0, -physics.g], P.pos.dtype)
-        carried = state.neighbours is not None
-        if carried and state.neighbours.idx.shape != (P.capacity, grid.max_neighbours):
-            raise ValueError(f"neighbours: the carried list has shape {state.neighbours.idx.shape}, the grid "
-                             f"needs ({P.capacity}, {grid.max_neighbours}); call with_neighbours again")
         fl = P.kind == FLUID
         fluid = fl[:, None]
         mask = P.mask
 
-        accel = gvec
-        if physics.viscous:
-            nb_t = state.neighbours if carried else search(P.pos, mask, radius, grid, params)
-            pairs_t = make_pairs(P.pos, nb_t, kernel, h)
-            rho_t = density(pairs_t, P.mass)
-            accel = accel + viscous_acceleration(pairs_t, P.vel, rho_t, P.mass, params.nu)
-        u_star = jnp.where(fluid, P.vel + accel * dt, P.vel)
+        u_grav = jnp.where(fluid, P.vel + gvec * dt, P.vel)
         if physics.moving_walls:
-            r_star = jnp.where(fluid | P.moving[:, None], P.pos + u_star * dt, P.pos)
+            r_star = jnp.where(fluid | P.moving[:, None], P.pos + u_grav * dt, P.pos)
         else:
-            r_star = jnp.where(fluid, P.pos + u_star * dt, P.pos)
+            r_star = jnp.where(fluid, P.pos + u_grav * dt, P.pos)
 
         nb = search(r_star, mask, radius, grid, params)
         pairs = make_pairs(r_star, nb, kernel, h)
         rho_star = density(pairs, P.mass)
+        u_star = u_grav
+        if physics.viscous:
+            visc = viscous_acceleration(pairs, P.vel, rho_star, P.mass, params.nu)
+            u_star = jnp.where(fluid, u_grav + visc * dt, P.vel)
         cache = state.coarse
         model, system, b, refresh = pressure_system(physics, pairs, P, r_star, u_star, rho_star, dt, kernel,
                                                     params.h_ratio, cache, grid.surface_rows(P.capacity))
@@ -369,9 +348,6 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         if system.ext is not None:  # a surface row's donor slots are half the neighbour slots
             nb_ovf = nb_ovf | system.ext.donor_overflow
         surface_ovf = jnp.zeros((), bool) if system.ext is None else system.ext.overflow
-        if physics.viscous:  # a carried list's flags were reported before; OR-ing them again is free
-            cell_ovf, nb_ovf = cell_ovf | nb_t.cell_overflow, nb_ovf | nb_t.neighbour_overflow
-            outside = outside | nb_t.outside
         info = StepInfo(
             cg_iterations=solve.iterations,
             cg_residual=solve.residual,
@@ -393,12 +369,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             surface_overflow=surface_ovf,
             wall_stops=stops,
         )
-        if carried:  # the particles removed in this step leave the list with them
-            nb = eqx.tree_at(lambda q: q.idx, nb, jnp.where(gather(gone, nb.idx), P.capacity, nb.idx))
-            if physics.walls is not None:  # a stopped particle moved O(u dt), not O(dt^2), from r*
-                nb = lax.cond(stops > 0, lambda: search(pos_new, kind_new != PAD, radius, grid, params),
-                              lambda: nb)
-        return State(new, state.t + dt, nb if carried else None, cache), info
+        return State(new, state.t + dt, cache), info
 
     return step
 

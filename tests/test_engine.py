@@ -86,9 +86,8 @@ def test_short_dam_break_stays_in_tank():
 
 @pytest.mark.parametrize("nu", [0.0, 1e-6])
 def test_capacity_overflow_regrows_and_does_not_change_results(nu):
-    """Also with a viscous scene, whose carried neighbour list is rebuilt for the grown grid. Catches an overflow that
-    is not detected or whose frame is not re-run (the dropped pairs change front and pressure), or a viscous run that
-    keeps the list of the old capacities."""
+    """Inviscid and viscous. Catches an overflow that is not detected or whose frame is not re-run (the dropped pairs
+    change front and pressure, and with viscosity the viscous term)."""
     scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=nu)
     ref = simulate(scene, t_end=0.05, progress=False)
     g = scene.grid()
@@ -139,24 +138,17 @@ def test_padding_does_not_change_results():
                                rtol=1e-12, atol=1e-15)
 
 
-def _primitives(scene, carried=False, skip_cond=False):
-    """Primitive names in the step's jaxpr (``skip_cond``: not inside ``lax.cond`` branches, which run
-    only when their predicate holds)."""
-    from jaxsph import with_neighbours
-
+def _primitives(scene):
+    """Primitive names in the step's jaxpr, inside loops and ``lax.cond`` branches too."""
     physics = physics_for(scene)
     step = make_step(physics, scene.grid(), 1e-4)
     state = State(scene.particles(), jnp.zeros(()))
-    if carried:
-        state = with_neighbours(state, physics, scene.grid(), Params(scene.h_ratio, scene.nu))
     jaxpr = jax.make_jaxpr(step)(state, Params(scene.h_ratio, scene.nu))
     names = []
 
     def walk(j):
         for e in j.eqns:
             names.append(e.primitive.name)
-            if skip_cond and e.primitive.name == "cond":
-                continue
             for v in e.params.values():
                 for sub in v if isinstance(v, (list, tuple)) else [v]:
                     if hasattr(sub, "jaxpr"):
@@ -169,19 +161,16 @@ def _primitives(scene, carried=False, skip_cond=False):
 
 
 def test_scene_computes_only_what_it_needs():
-    """The step's jaxpr: one neighbour search (``sort``) when inviscid or carrying the list, two when viscous without
-    it, moving-wall work only with a gate. Catches an inviscid step that also searches at r_t, a carried list that is
-    not used, or a gate update compiled into every scene (or missing with a gate)."""
+    """The step's jaxpr: one neighbour search (``sort``) per step, viscous or not (the viscous term sums over the pairs
+    at ``r*``), the viscous term only with viscosity, moving-wall work only with a gate. Catches a second search (at
+    ``r_t``, or after a wall-guard stop), a viscous term compiled into an inviscid scene, or a gate update compiled
+    into every scene (or missing with a gate)."""
     base = dict(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01)
     viscous = _primitives(dam_break(**base, nu=1e-6))
     inviscid = _primitives(dam_break(**base, nu=0.0))
     gate = _primitives(dam_break(**base, nu=0.0, gate_speed=0.5))
-    # an inviscid step has one neighbour search (one argsort) instead of two and fewer operations
-    assert viscous.count("sort") == 2 * inviscid.count("sort") > 0
-    # ... and one when it carries the previous step's list (State.neighbours); the list is rebuilt only
-    # in a step where the wall guard moved a particle (inside a lax.cond)
-    carried = _primitives(dam_break(**base, nu=1e-6), carried=True, skip_cond=True)
-    assert carried.count("sort") == inviscid.count("sort") and "cond" in carried
+    # one search (one sort of packed cell keys) in both, and fewer operations without the viscous term
+    assert viscous.count("sort") == inviscid.count("sort") == 1
     assert len(inviscid) < len(viscous)
     # without a gate, no moving-wall update: the gate step reads the `moving` mask, the other does not
     assert len(gate) > len(inviscid)
@@ -254,36 +243,12 @@ def test_first_step_pressure_and_the_time_step(source):
         assert change < 1e-3 and max(rms) < 0.2
 
 
-def test_carried_neighbour_list_gives_the_same_run():
-    """A viscous step that takes its r_t neighbours from the list built at the previous r* (one search
-    per step) follows the run that searches twice: the lists can differ only by pairs at the edge of the
-    support, moved O(dt^2) (measured: identical positions after 60 steps). Catches a carried list built at the wrong
-    positions or not renewed each step, which drops or adds pairs in the viscous term."""
-    from jaxsph import with_neighbours
-    from jaxsph.simulate import rollout, setup
-
-    scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01, nu=1e-6)
-    # the coarse matrix recomputed every step in both runs (a carried one, Physics.coarse_every, changes
-    # the CG iterates within the tolerance)
-    physics, grid, params = physics_for(scene, coarse_every=1), scene.grid(0.1), Params(1.2, 1e-6)
-    _, _, dt = setup(scene, 0.1)
-    step = make_step(physics, grid, dt)
-    s0 = State(scene.particles(), jnp.zeros(()))
-    run = jax.jit(lambda s: rollout(step, s, params, 60))
-    plain, _ = run(s0)
-    carried, info = run(with_neighbours(s0, physics, grid, params))
-    assert plain.neighbours is None and carried.neighbours is not None
-    assert not bool(np.any(info.overflow))
-    np.testing.assert_allclose(np.asarray(carried.particles.pos), np.asarray(plain.particles.pos), rtol=0, atol=1e-12)
-    assert float(jnp.max(jnp.abs(carried.particles.pos - s0.particles.pos))) > 1e-3  # it did move
-
-
 def test_coarse_matrix_reused_between_steps_gives_the_same_run():
     """``Physics.coarse_every``: recomputing the preconditioner's coarse matrix every 20 steps instead of
     every step changes only how CG gets to the solution (tolerance 1e-10 here), not the run. Catches a reused coarse
     matrix that changes the solution (not only the iterates), refreshes at the wrong steps (``coarse.age``), or a stale
     one that slows CG by more than 30 %."""
-    from jaxsph import with_neighbours
+    from jaxsph import with_coarse
     from jaxsph.simulate import rollout, setup
 
     scene = dam_break(column=(0.06, 0.12), tank=(0.2, 0.15), dr=0.01)
@@ -292,7 +257,7 @@ def test_coarse_matrix_reused_between_steps_gives_the_same_run():
     out = {}
     for every in (1, 20):
         physics = physics_for(scene, coarse_every=every, tol=1e-10)
-        state = with_neighbours(State(scene.particles(), jnp.zeros(())), physics, grid, params)
+        state = with_coarse(State(scene.particles(), jnp.zeros(())), physics)
         assert (state.coarse is None) == (every == 1)
         out[every] = jax.jit(lambda s: rollout(make_step(physics, grid, dt), s, params, 45))(state)
     (plain, i1), (reused, i20) = out[1], out[20]
