@@ -8,8 +8,8 @@
    over ``rho g H``.
 2. **Dam breaks**, case 1 and case 2 at dr = 0.008, 0.006, 0.004, 0.003: energy gain (``stability.energy_gain``,
    % of the initial potential energy), wall-guard stops, fluid removed, unconverged CG solves, front MRE against
-   every front file, the largest mean density error, run time (one core: ``taskset -c 0`` and single-threaded
-   XLA are set by the caller).
+   every front file, the largest mean density error, run time (one core: the caller pins each run, ``taskset -c 0``;
+   XLA's single-thread flag is not set, it makes a one-core step 1.6x slower, docs/performance.md).
 3. **Self-convergence** of the case-1 front: each spacing against dr = 0.002 (both to t = 0.42 s), MRE over the
    frames after t = 0 until the reference front is within 2 dr of the right wall (``reproduce.self_error``), and
    the fitted order over the spacings.

@@ -23,7 +23,7 @@ MEMORY_BASE = 900e6
 #: peak resident memory per particle (particle arrays, neighbour lists and the compiled step's buffers) [bytes]
 MEMORY_PER_PARTICLE = 18e3
 #: measured cost of one step per particle of the default model (benchmark ``models``; docs/performance.md) [s]
-SECONDS_PER_PARTICLE_STEP = 3.8e-6
+SECONDS_PER_PARTICLE_STEP = 3.3e-6
 
 
 @dataclasses.dataclass(frozen=True)
