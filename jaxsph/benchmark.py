@@ -201,8 +201,6 @@ def breakdown(scene, t_state: float = 0.1, repeats: int = 20, **physics_kw) -> d
     out["coarse_every"] = every
     out["coarse_share_ms"] = out.get("coarse_ms", 0.0) / every
     out["step_mean_ms"] = out["step_ms"] + out["coarse_share_ms"]
-    out["neighbour_searches_per_step"] = 1
-    out["pair_passes_per_step"] = 1
     out["particles"] = int(np.sum(np.asarray(P.mask)))
     out["t_state"] = t_state
     out["scene"], out["dr"] = scene.name, scene.dr
@@ -436,8 +434,8 @@ def _markdown(res: dict) -> str:
         for k in ("neighbours", "pairs_density", "ppe_assembly", "cg", "rest", "step", "coarse", "step_mean"):
             if k + "_ms" not in b:
                 continue
-            label = {"neighbours": f"neighbour search (x{b['neighbour_searches_per_step']} per step)",
-                     "pairs_density": f"pair geometry + density (x{b.get('pair_passes_per_step', 1)})",
+            label = {"neighbours": "neighbour search (once per step)",
+                     "pairs_density": "pair geometry + density (once per step)",
                      "ppe_assembly": "PPE assembly incl. pairs and density",
                      "cg": f"CG: {b['cg_iterations']} iterations x {b['cg_ms_per_iteration']:.3f} ms "
                            f"(cold start: {b['cg_iterations_cold']})",

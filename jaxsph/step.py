@@ -17,9 +17,9 @@ pressure from the PPE's unknowns (zero half a spacing outside them) and writes e
 
 The paper's eqs. (11)-(12) evaluate ``nu lap u_t`` at ``r_t`` and move ``r*`` by it too. Here every sum of a
 step runs over one neighbour list, built at ``r*``: ``r*`` leaves out the viscous displacement
-``nu lap u_t dt^2`` (for water about 1e-5 of a spacing per step), and ``lap u_t`` is summed at positions
-``u dt`` (up to 0.3 h) from ``r_t``, a first-order difference like the predictor's own. It saves a second
-search and pair pass per step (docs/performance.md).
+``nu lap u_t dt^2`` (for water about 1e-5 of a spacing per step), and ``lap u_t`` is summed at positions ``u dt``
+from ``r_t`` (up to 0.5 h in case 1), a first-order difference like the predictor's own. It saves a second search
+and pair pass per step (docs/performance.md).
 
 Walls and dummies keep their velocity; a moving wall (a gate) is advanced by it. What a scene does not
 need is not traced: no viscosity means no viscous term, no gate means no moving-wall update.
