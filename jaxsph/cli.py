@@ -325,7 +325,7 @@ def run(args) -> int:
         rows.append(("note", note))
     print(_table(rows))
     probes = ", probes.csv, probes.png" if result.probes else ""
-    print(f"  wrote {written}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png"
+    print(f"  wrote {written}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png, roughness.png"
           + probes + "".join(f", {e}" for e in extra))
     if written != out:
         print(f"error: could not write to {out!r}; the results are in {written!r}", file=sys.stderr)
@@ -386,7 +386,7 @@ def _write_outputs(out: str, result, summary: dict) -> str:
 
 
 def _write_files(out: str, result, summary: dict) -> None:
-    from .plotting import plot_probes, plot_series, plot_snapshots
+    from .plotting import plot_probes, plot_roughness, plot_series, plot_snapshots
 
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
@@ -410,6 +410,7 @@ def _write_files(out: str, result, summary: dict) -> None:
     plot_series(result, "front", os.path.join(out, "front.png"))
     plot_series(result, "height_left", os.path.join(out, "height.png"))
     plot_snapshots(result, os.path.join(out, "snapshots.png"))
+    plot_roughness(result, os.path.join(out, "roughness.png"))
     if result.probes:
         with open(os.path.join(out, "probes.csv"), "w", newline="") as f:
             w = csv.writer(f)

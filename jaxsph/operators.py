@@ -14,7 +14,7 @@ from .kernels import Kernel
 from .neighbours import Neighbours
 
 __all__ = ["Pairs", "gather", "make_pairs", "density", "pressure_gradient", "corrected_gradient",
-           "divergence", "viscous_acceleration", "laplacian_weights"]
+           "shepard_average", "divergence", "viscous_acceleration", "laplacian_weights"]
 
 
 def gather(x, idx):
@@ -72,6 +72,16 @@ def pressure_gradient(pairs: Pairs, p, rho, mass) -> Float[Array, "n 2"]:
     pr = p / rho**2
     coef = gather(mass, pairs.idx) * (pr[:, None] + gather(pr, pairs.idx))
     return jnp.sum(coef[..., None] * pairs.grad, axis=1)
+
+
+def shepard_average(pairs: Pairs, f, vol) -> Float[Array, " n"]:
+    """``(n,)`` the Shepard average of ``f`` over each particle's neighbours (itself left out),
+    ``<f>_i = sum_j V_j f_j W_ij / sum_j V_j W_ij``, with volumes ``vol`` ``(n,)`` (0 leaves a particle out);
+    ``f_i`` where no neighbour has weight."""
+    w = gather(vol, pairs.idx) * pairs.w
+    den = jnp.sum(w, axis=1)
+    num = jnp.sum(w * gather(f, pairs.idx), axis=1)
+    return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), f)
 
 
 def divergence(pairs: Pairs, vel, rho, mass) -> Float[Array, " n"]:

@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 from .diagnostics import datasets_for  # noqa: E402
 from .particles import FLUID, PAD  # noqa: E402
 
-__all__ = ["plot_series", "plot_snapshots", "plot_probes"]
+__all__ = ["plot_series", "plot_snapshots", "plot_probes", "plot_roughness"]
 
 
 def plot_series(result, quantity: str, path) -> None:
@@ -103,6 +103,19 @@ def plot_probes(result, path) -> None:
     ax.legend(fontsize=7)
     for ax, d in zip(axes[0, 1:], sets):
         _against_data(ax, d, result.probes[0]["t"], result.probes[0]["p"], s, "T = t sqrt(g/H)", lw=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_roughness(result, path) -> None:
+    """The pressure roughness (``Result.pressure_roughness``: RMS of ``p_i`` minus the Shepard average of its
+    neighbours, over the fluid off the free surface, per frame) against time, in ``rho0 g H``."""
+    fig, ax = plt.subplots(figsize=(5.0, 3.2))
+    ax.plot(result.t, result.pressure_roughness(), "-", lw=0.9)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("pressure roughness [rho0 g H]")
+    ax.set_title("RMS of p_i - Shepard mean of neighbours (raw p)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

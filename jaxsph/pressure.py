@@ -86,6 +86,7 @@ class PoissonSystem(eqx.Module):
     agg: Int[Array, " n"] | None = None
     coarse_inv: Float[Array, "c c"] | None = None
     ext: SurfaceRows | None = None
+    offset: Float[Array, " n"] | None = None
 
     @property
     def wet(self) -> Bool[Array, " n"]:
@@ -100,8 +101,15 @@ class PoissonSystem(eqx.Module):
 
     def expand(self, u: Float[Array, " n"]) -> Float[Array, " n"]:
         """``p = P u``: pressure of every particle (a dummy's from its wall; on the free surface 0, or the
-        extrapolated ``sum_j e_sj u_j``)."""
-        return gather(self._own(u), self.owner)
+        extrapolated ``sum_j e_sj u_j``), plus ``offset`` where the system has one (``p = P u + c``)."""
+        p = gather(self._own(u), self.owner)
+        return p if self.offset is None else p + self.offset
+
+    def offset_rhs(self, c: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``-P^T L c`` on unknowns (0 elsewhere): the right-hand side's share of an affine part ``c`` of the
+        pressure, ``p = P u + c``, so that ``A u = b - P^T L c``."""
+        lc = self.a_sum * c - jnp.sum(self.a * gather(c, self.idx), axis=1)
+        return jnp.where(self.active, -self.fold_t(lc), 0.0)
 
     def fold(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
         """``P^T q``: each dummy's entry added to its wall particle's."""

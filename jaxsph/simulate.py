@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .diagnostics import compare, datasets_for, front, height_at, pressure_errors
+from .diagnostics import G, RHO0, compare, datasets_for, front, height_at, pressure_errors
 from .estimate import check_memory, estimate
 from .kernels import Kernel
 from .neighbours import Grid
@@ -323,6 +323,15 @@ class Result:
         top = self.grid.origin[1] + self.grid.cell * self.grid.shape[1]
         return int(np.sum(self.removed_exits()[:, 1] >= top - 0.5 * self.scene.dr))
 
+    def pressure_roughness(self) -> np.ndarray:
+        """``(frames,)`` the pressure roughness of each frame's last step (``step.pressure_roughness``) over
+        ``rho0 g H`` (``H`` the column height); NaN at t = 0, before the first solve."""
+        r = self.steps.get("pressure_roughness")
+        if r is None or self.n_sub < 1:
+            return np.full(len(self.t), np.nan)
+        per_frame = np.asarray(r)[self.n_sub - 1::self.n_sub] / (RHO0 * G * self.scene.column[1])
+        return np.concatenate([[np.nan], per_frame])[:len(self.t)]
+
     def cg_stats(self) -> dict:
         """CG iterations per step (median, max, mean), the largest relative residual and the unconverged steps."""
         it = self.steps["cg_iterations"]
@@ -357,6 +366,8 @@ class Result:
             "completed": self.completed, "notes": self.notes,
             "t": self.t.tolist(), "front": self.front.tolist(), "height_left": self.height_left.tolist(),
             "height_gauge": self.height_gauge.tolist(), "errors": self.errors(),
+            "pressure_roughness": [None if not np.isfinite(v) else float(v) for v in self.pressure_roughness()],
+            "pressure_roughness_unit": "rho0 g H",
             "kinetic": None if self.kinetic is None else self.kinetic.tolist(),
             "potential": None if self.potential is None else self.potential.tolist(),
             "fluid_count": None if self.fluid_count is None else self.fluid_count.tolist(),

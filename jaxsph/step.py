@@ -30,19 +30,22 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import Grid, Neighbours, build_neighbours
-from .operators import density, divergence, gather, make_pairs, pressure_gradient, viscous_acceleration
-from .particles import DUMMY, FLUID, PAD, Particles
+from .operators import density, divergence, gather, make_pairs, pressure_gradient, shepard_average, viscous_acceleration
+from .particles import DUMMY, FLUID, PAD, WALL, Particles
 from .pressure import Aggregates, assemble_ppe, solve_ppe, unknowns
 from .surface import (DELTA, EDGE, SURFACES, extrapolation, flat_gradient, flat_weight, free_surface, pressure_factor,
                       surface_factor)
 
 #: the PPE source terms (``Physics.source``)
 SOURCES = ("density", "mixed", "continuity")
+#: the wall pressures (``Physics.wall``): the PPE's source on the wall rows, or the Neumann condition at the wall
+WALL_PRESSURES = ("source", "neumann")
 #: the continuity source's relaxation factor when none is given (``Physics.relaxation``)
 RELAXATION = 0.3
 #: the fraction of the continuity density's error ``rho0 - rho_c`` that one step's PPE removes. Removing all
@@ -54,8 +57,8 @@ DENSITY_CORRECTION = 0.5
 #: breaks are those of a 100x tighter solve, at 0.6 of its CG iterations (docs/decisions.md)
 TOL = 1e-3
 
-__all__ = ["TOL", "SOURCES", "SURFACES", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
-           "time_step", "with_coarse", "kernel_and_h", "search"]
+__all__ = ["TOL", "SOURCES", "SURFACES", "WALL_PRESSURES", "neumann_walls", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
+           "pressure_roughness", "time_step", "with_coarse", "kernel_and_h", "search"]
 
 
 class Physics(eqx.Module):
@@ -93,6 +96,8 @@ class Physics(eqx.Module):
         tension: ``False`` (default): ``p <- max(p, 0)`` after the solve (as in MPS, Koshizuka & Oka), before the
             gradient and the carried pressure. ``True`` (the paper): the PPE's solution, negative where the
             source reads an expansion, which can throw particles apart (docs/decisions.md).
+        wall: the wall pressure, one of ``WALL_PRESSURES``: ``"source"`` (default), wall rows with the PPE's
+            source; ``"neumann"``, the Neumann condition at the wall (``neumann_walls``; docs/decisions.md).
         walls: ``(x_left, x_right, y_floor, y_top)`` [m]: the wall rows' centre lines and the wall top of a
             rectangular tank (set by ``simulate.physics_for``); ``None``: no guard. Fluid whose step would cross
             a wall row from inside (below the top) is stopped half a spacing inside, its velocity into the wall
@@ -115,6 +120,7 @@ class Physics(eqx.Module):
     source: str = eqx.field(static=True, default="continuity")
     relaxation: float | None = eqx.field(static=True, default=None)
     tension: bool = eqx.field(static=True, default=False)
+    wall: str = eqx.field(static=True, default="source")
     walls: tuple[float, float, float, float] | None = eqx.field(
         static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
 
@@ -123,6 +129,8 @@ class Physics(eqx.Module):
             raise ValueError(f"coarse_every: must be an integer >= 1 (steps), got {self.coarse_every!r}")
         if self.source not in SOURCES:
             raise ValueError(f"source: {self.source!r} is not one of {SOURCES}")
+        if self.wall not in WALL_PRESSURES:
+            raise ValueError(f"wall: {self.wall!r} is not one of {WALL_PRESSURES}")
         if self.surface not in SURFACES:
             raise ValueError(f"surface: {self.surface!r} is not one of {SURFACES}")
         if self.relaxation is not None:
@@ -212,6 +220,9 @@ class StepInfo(eqx.Module):
             also: a surface row with more donors than its ``surface.donor_slots``; the last: more surface particles
             than ``Grid.surface_rows``).
         wall_stops: fluid particles stopped at a wall face in this step (``Physics.walls``).
+        pressure_roughness: the RMS of ``p_i - <p>_i`` [Pa] over the fluid particles off the free surface,
+            ``<p>_i`` the Shepard average of the fluid and wall neighbours' pressure at ``r*``
+            (``pressure_roughness``): particle-scale noise, 0 for a linear field.
     """
 
     cg_iterations: Int[Array, ""]
@@ -233,6 +244,16 @@ class StepInfo(eqx.Module):
     neighbour_overflow: Bool[Array, ""]
     surface_overflow: Bool[Array, ""]
     wall_stops: Int[Array, ""]
+    pressure_roughness: Float[Array, ""]
+
+
+def pressure_roughness(pairs, p, vol, kind, over) -> Float[Array, ""]:
+    """``sqrt(mean_i (p_i - <p>_i)^2)`` [units of ``p``] over the particles ``over`` ``(n,)``, with ``<p>_i`` the
+    Shepard average (``operators.shepard_average``) of the fluid and wall neighbours' ``p`` (volumes ``vol``):
+    zero for a pressure linear in space on a full support, the size of its particle-scale noise otherwise."""
+    vol = jnp.where((kind == FLUID) | (kind == WALL), vol, 0.0)
+    dev = jnp.where(over, p - shepard_average(pairs, p, vol), 0.0)
+    return jnp.sqrt(jnp.sum(dev**2) / jnp.maximum(jnp.sum(over), 1))
 
 
 #: a moving wall advances at most this fraction of ``h`` per step (``time_step``)
@@ -368,6 +389,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
             neighbour_overflow=nb_ovf,
             surface_overflow=surface_ovf,
             wall_stops=stops,
+            pressure_roughness=pressure_roughness(pairs, p, P.mass / rho_star, P.kind, system.active & fl),
         )
         return State(new, state.t + dt, cache), info
 
@@ -433,7 +455,37 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
     system, b, _ = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, source,
                                 boxes=physics.coarse, pos=r_star, coarse_inv=None if cache is None else cache.inv,
                                 refresh=refresh, free=free, extrapolation=model.extrapolation, fold=model.kappa)
+    if physics.wall == "neumann":
+        system, b = neumann_walls(system, b, pairs, P.kind, r_star, physics.rho0, physics.g)
     return model, system, b, refresh
+
+
+def neumann_walls(system, b, pairs, kind, pos, rho0: float, g: float):
+    """The PPE ``(system, b)`` with the wall pressure of ``Physics.wall = "neumann"``: the Neumann condition of the
+    momentum equation at a resting wall, ``grad p = rho0 g`` (``g`` along -y), instead of the PPE's source on the
+    wall rows.
+
+    - A wet wall particle's row asks each of its pairs (its dummies' folded in) for
+      ``p_w - p_o(j) = rho0 g (y_o(j) - y_w)``, ``o(j)`` the unknown or surface row that carries ``j``'s pressure:
+      ``b_w = sum_(q -> w) sum_j a_qj rho0 g (y_o(j) - y_w)`` over pairs of different carriers. ``A`` is unchanged.
+      A wall particle beside a dry one (the water line) keeps its source row, since its dry neighbours'
+      ``p = 0`` would pull it below the hydrostatic value.
+    - A dummy's pressure is its wall particle's plus ``rho0 g (y_w - y_d)``: an affine part ``c`` of
+      ``p = P u + c`` (``PoissonSystem.offset``), with ``-P^T L c`` added to ``b``.
+    """
+    n = pos.shape[0]
+    y = pos[:, 1]
+    y_own = gather(y, system.owner)
+    carries = system.active if system.ext is None else system.active | system.ext.per_particle(
+        jnp.ones(system.ext.rows.shape, bool), False)
+    other = (system.cols != system.owner[:, None]) & gather(carries, system.cols)
+    per = jnp.sum(jnp.where(other, system.a * (gather(y_own, system.cols) - y_own[:, None]), 0.0), axis=1)
+    rows = jax.ops.segment_sum(per * rho0 * g, system.owner, num_segments=n + 1)[:n]
+    waterline = jnp.any(pairs.valid & gather((kind == WALL) & ~system.active, pairs.idx), axis=1)
+    b = jnp.where(system.active & (kind == WALL) & ~waterline, rows, b)
+    c = jnp.where((kind == DUMMY) & gather(system.active, system.owner), rho0 * g * (y_own - y), 0.0)
+    system = eqx.tree_at(lambda q: q.offset, system, c, is_leaf=lambda x: x is None)
+    return system, b + system.offset_rhs(c)
 
 
 def _stop_at_walls(walls, half, fluid, pos_old, pos, vel):

@@ -18,13 +18,15 @@ def test_tiny_run_writes_summary(tmp_path, capsys):
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     for key in ["runtime_s", "compile_s", "t", "front", "height_left", "height_gauge", "errors", "particles",
-                "cg", "steps", "dr", "kernel", "h_ratio"]:
+                "cg", "steps", "dr", "kernel", "h_ratio", "pressure_roughness"]:
         assert key in s
     assert len(s["t"]) == len(s["front"]) == len(s["height_left"]) == len(s["height_gauge"]) > 2
+    rough = s["pressure_roughness"]
+    assert len(rough) == len(s["t"]) and rough[0] is None and all(0 <= v < 1 for v in rough[1:])
     assert abs(s["front"][0] - 0.05) < 1e-12 and s["t"][0] == 0.0
     assert s["front"][-1] >= s["front"][0]
     assert s["runtime_s"] > 0 and s["compile_s"] > 0 and s["steps"] > 0
-    for f in ["series.csv", "steps.csv", "front.png", "height.png", "snapshots.png"]:
+    for f in ["series.csv", "steps.csv", "front.png", "height.png", "snapshots.png", "roughness.png"]:
         assert (tmp_path / f).stat().st_size > 0
     out = capsys.readouterr().out
     assert "run time" in out and "CG iterations" in out

@@ -104,3 +104,32 @@ def test_pressure_gradient_at_a_wall_with_mirrored_dummies():
         sel = (kind == FLUID) & np.isclose(y, (row + 0.5) * DR) & (x > 0.05) & (x < 0.15)
         np.testing.assert_allclose(grad[sel, 1], -G, rtol=rtol)
         np.testing.assert_allclose(grad[sel, 0], 0.0, atol=1e-9)
+
+
+def test_pressure_roughness_of_known_fields():
+    """``step.pressure_roughness`` (the RMS of ``p_i`` minus the Shepard average of its neighbours): 0 for a linear
+    pressure on the interior of the lattice (its support is symmetric), and for a checkerboard ``+-a`` on top of
+    it the value of a brute-force sum over every particle pair within the support, ``a (1 + c)`` with
+    ``c = sum_j s_j W_ij / sum_j W_ij`` of the neighbours' signs ``s_j`` (about 0.5 for the cubic spline at
+    h = 1.2 dr). A missing ``p_i``, a wrong sign of the average or the particle itself in it changes the
+    checkerboard's value by 60 % or more."""
+    from jaxsph.step import pressure_roughness
+
+    pairs, rho, mass, pos, inner = _lattice(0.0)
+    x, y = np.asarray(pos[:, 0]), np.asarray(pos[:, 1])
+    kind = jnp.full(len(pos), FLUID)
+    vol = mass / rho
+    linear = 2.0e3 - 1.5e4 * y + 3.0e3 * x
+    assert float(pressure_roughness(pairs, jnp.asarray(linear), vol, kind, jnp.asarray(inner))) < 1e-9 * 2e3
+    ij = np.rint(np.stack([x, y], 1) / DR - 0.5).astype(int)
+    a = 50.0
+    sign = np.where(ij.sum(1) % 2 == 0, 1.0, -1.0)
+    got = float(pressure_roughness(pairs, jnp.asarray(linear + a * sign), vol, kind, jnp.asarray(inner)))
+    k, h = Kernel("cubic"), 1.2 * DR
+    d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+    w = np.where((d > 0) & (d < k.support * h), np.asarray(k.w(jnp.asarray(d), h)), 0.0) * np.asarray(vol)[None, :]
+    p = linear + a * sign
+    dev = (p - (w @ p) / w.sum(1))[inner]
+    expected = np.sqrt(np.mean(dev**2))
+    assert got == pytest.approx(expected, rel=1e-9)
+    assert 1.3 * a < expected < 1.8 * a

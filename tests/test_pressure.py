@@ -360,3 +360,30 @@ def test_free_surface_is_where_the_support_is_two_percent_empty():
         np.testing.assert_allclose(np.asarray(rho)[inner], 1000.0 / stretch**2, rtol=1e-3)
         assert bool(np.all(np.asarray(free)[inner])) == all_free
         assert bool(np.any(np.asarray(free)[inner])) == all_free
+
+
+def test_neumann_walls_hold_still_water_with_hydrostatic_dummies():
+    """``Physics.wall = "neumann"`` (``step.neumann_walls``) on still water (0.2 x 0.4 m at dr = 0.01, 0.3 s): every
+    wet dummy carries its wall particle's pressure plus ``rho0 g (y_w - y_d)`` to round-off, the floor's wall
+    particles read ``1.009 rho g (H - y)`` within 0.002 (the fluid's own lattice factor), and the water stays within
+    0.05 dr of its start. Measured: offsets exact to 1e-9 Pa, floor walls 1.009, 0.003 dr. A dummy offset of the
+    wrong sign puts the dummies 2 rho g dr off; with the PPE's source on the wall rows instead of the Neumann
+    right-hand side (the default walls) the floor's wall particles read 1.005."""
+    from jaxsph import simulate
+    from jaxsph.particles import WALL
+
+    scene = dam_break(column=(0.2, 0.4), tank=(0.2, 0.45), dr=0.01)
+    r = simulate(scene, t_end=0.3, dt_out=0.05, progress=False, snapshot_times=[0.3], wall="neumann")
+    s = r.snapshots[-1]
+    pos, p, kind = s["pos"], s["p"], s["kind"]
+    wall_of = np.asarray(scene.particles().wall_of)
+    wet_dummy = (kind == DUMMY) & (p[wall_of.clip(0, len(p) - 1)] > 0)
+    w = wall_of[wet_dummy]
+    offset = 1000.0 * 9.81 * (pos[w, 1] - pos[wet_dummy, 1])
+    assert np.abs(p[wet_dummy] - p[w] - offset).max() < 1e-6
+    floor = (kind == WALL) & (pos[:, 1] < 0) & (pos[:, 0] > 0.03) & (pos[:, 0] < 0.17)
+    ratio = p[floor] / (1000.0 * 9.81 * (0.4 - pos[floor, 1]))
+    assert np.all(np.abs(ratio - 1.009) < 0.002), (ratio.min(), ratio.max())
+    P0 = scene.particles()
+    fl = np.asarray(P0.kind) == FLUID
+    assert np.linalg.norm(pos[fl] - np.asarray(P0.pos)[fl], axis=1).max() < 0.05 * scene.dr
