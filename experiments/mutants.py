@@ -31,6 +31,7 @@ TESTS = [
     "tests/test_pressure.py::test_free_surface_is_where_the_support_is_two_percent_empty",
     "tests/test_pressure.py::test_operator_equals_galerkin_product_built_independently",
     "tests/test_pressure.py::test_neumann_walls_hold_still_water_with_hydrostatic_dummies",
+    "tests/test_probes.py::test_neumann_walls_give_a_wall_pressure_independent_of_the_time_step",
     "tests/test_physics.py::test_lone_particle_falls_freely",
     "tests/test_physics.py::test_time_step_rule_by_hand",
     "tests/test_physics.py::test_case1_front_against_the_stored_reference",

@@ -132,3 +132,20 @@ def test_buchner_has_its_probe_on_the_right_wall_face():
     assert [d.key for d in DATASETS.values() if d.scene == "buchner"] == ["buchner2002_p1"]
     kinds = buchner(0.03).lattice()[1]
     assert np.sum(kinds == FLUID) == 40 * 20 and np.sum(kinds == WALL) > 0
+
+
+def test_neumann_walls_give_a_wall_pressure_independent_of_the_time_step():
+    """Case 1 at dr = 0.008 to 0.42 s with a probe on the right wall at (0.584, 0.01) m and ``wall="neumann"``: the
+    probe's mean over t = 0.2-0.4 s (the impact and the run-up) at CFL 0.35 and 0.15 agrees within 0.1 rho g H
+    (measured: 0.895 and 0.913). With the default walls, whose rows carry the PPE source, it is 1.33 against 1.97
+    (the mutant that keeps the source on the wall rows fails here; the dummies' offset is checked on still water in
+    ``test_pressure.py``)."""
+    scene = koshizuka_oka(dr=0.008)
+    means = []
+    for cfl in (0.35, 0.15):
+        r = simulate(scene, t_end=0.42, cfl=cfl, progress=False, snapshot_times=[], probes=[(0.584, 0.01)],
+                     wall="neumann")
+        t, p = np.asarray(r.probes[0]["t"]), np.asarray(r.probes[0]["p"]) / (RHO_G * scene.column[1])
+        means.append(float(p[(t >= 0.2) & (t <= 0.4)].mean()))
+    assert abs(means[0] - means[1]) < 0.1, means
+    assert 0.6 < means[0] < 1.2, means
