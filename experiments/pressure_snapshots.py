@@ -51,21 +51,21 @@ def run(dr: float) -> str:
 def plot() -> None:
     """The figure from the cached runs: one row a resolution, one column a snapshot time."""
     files = sorted((f for f in os.listdir(CACHE) if f.endswith(".npz")), key=lambda f: -float(f[2:-4]))
-    fig, axes = plt.subplots(len(files), len(T_SNAP), figsize=(4.0 * len(T_SNAP), 2.6 * len(files)), squeeze=False)
+    fig, axes = plt.subplots(len(files), len(T_SNAP), figsize=(3.6 * len(T_SNAP), 3.9 * len(files)), squeeze=False)
     for row, name in zip(axes, files):
         d = np.load(os.path.join(CACHE, name))
         dr = float(name[2:-4])
         for i, ax in enumerate(row):
             pos, p, kind = d[f"pos{i}"], d[f"p{i}"], d[f"kind{i}"]
-            f = (kind == FLUID) & (pos[:, 0] > 2.0)
-            solid = (kind != FLUID) & (kind != PAD) & (pos[:, 0] > 2.0) & (pos[:, 1] < 1.2)
+            f = (kind == FLUID) & (pos[:, 0] > 2.6)
+            solid = (kind != FLUID) & (kind != PAD) & (pos[:, 0] > 2.6) & (pos[:, 1] < 0.9)
             ax.scatter(pos[solid, 0], pos[solid, 1], s=0.5, c="0.6", lw=0)
-            sc = ax.scatter(pos[f, 0], pos[f, 1], s=1.5 * (0.015 / dr), c=p[f] / (1000 * 9.81 * BUCHNER_H),
+            sc = ax.scatter(pos[f, 0], pos[f, 1], s=5.0 * (dr / 0.015) ** 2 + 0.6, c=p[f] / (1000 * 9.81 * BUCHNER_H),
                             cmap="viridis", vmin=0, vmax=1.5, lw=0)
             ax.plot([float(d["length"])], [0.2 * BUCHNER_H], "r+", ms=8)
             ax.set_aspect("equal")
-            ax.set_xlim(2.0, float(d["length"]) + 0.05)
-            ax.set_ylim(-0.05, 1.2)
+            ax.set_xlim(2.6, float(d["length"]) + 0.04)
+            ax.set_ylim(-0.05, 0.9)
             ax.set_title(f"H/dr = {BUCHNER_H / dr:.0f}, T = {float(d[f't{i}']) / SCALE:.2f}", fontsize=9)
     fig.colorbar(sc, ax=axes.ravel().tolist(), label="p / (rho g H), raw, clipped to [0, 1.5]", shrink=0.8)
     fig.savefig(FIGURE, dpi=100)
