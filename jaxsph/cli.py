@@ -12,7 +12,7 @@ import sys
 import tempfile
 
 from .config import PARAM_KEYS
-from .models import PPE_SOURCES, SURFACES, describe
+from .models import PPE_SOURCES, SURFACES, WALLS, describe
 from .simulate import CFL_DEFAULT, CFL_RANGE
 
 SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic", "buchner")
@@ -77,6 +77,11 @@ def _parser() -> argparse.ArgumentParser:
                         "particles' pressure extrapolated to zero half a spacing outside them, so that water at "
                         "rest stays at rest and the pressure does no work on a divergence-free flow). Default: "
                         "extrapolated")
+    r.add_argument("--wall-pressure", choices=tuple(WALLS), default=None,
+                   help="wall particles' pressure: source (a PPE row with the PPE's source, like the fluid's); "
+                        "neumann (the Neumann condition grad p = rho g on the wall rows, dummies hydrostatic "
+                        "below their wall: a wall-pressure mean that does not move with the time step). "
+                        "Default: source")
     r.add_argument("--tension", dest="tension", action="store_true", default=None,
                    help="keep the PPE's negative pressures (the paper's method; they can pull particles "
                         "together and kick them apart at fine spacings). Default: negative pressures are set "
@@ -237,7 +242,8 @@ def _options(args) -> dict:
     """The ``Physics`` options the model flags set."""
     return {**(PPE_SOURCES[args.ppe_source] if args.ppe_source else {}),
             **(SURFACES[args.surface] if args.surface else {}),
-            **({} if args.tension is None else {"tension": args.tension})}
+            **({} if args.tension is None else {"tension": args.tension}),
+            **(WALLS[args.wall_pressure] if args.wall_pressure else {})}
 
 
 def run(args) -> int:
@@ -289,7 +295,7 @@ def run(args) -> int:
                   + (f" (weight {scene.kernel_weight:g})" if scene.kernel_weight else "") + f"  h/dr={scene.h_ratio:g}"
                   + (f"  gate {scene.gate_speed:g} m/s" if scene.gate_speed else "")),
         ("model", f"PPE source {summary['ppe_source']}, surface {summary['surface']}, "
-                  f"tension {'yes' if summary['tension'] else 'no (p >= 0)'}"),
+                  f"tension {'yes' if summary['tension'] else 'no (p >= 0)'}, walls {summary['wall_pressure']}"),
         ("particles", f"{c['total']} (fluid {c['fluid']}, wall {c['wall']}, dummy {c['dummy']})"
                       + (f"; paper {c['paper_total']}" if c["paper_total"] else "")),
         ("steps", f"{summary['steps']}  dt={summary['dt']:.3e} s  max CFL {summary['cfl_max']:.3f}"),

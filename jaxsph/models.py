@@ -7,13 +7,14 @@ studies use, and the naming of a ``Physics`` by them.
   particles, the pressure keeps its tension), solved to CG tolerance ``PAPER_TOL``; ``reproduce`` runs it.
 - ``PAPER_SOURCE_AND_SURFACE``: the paper's source and free surface without its tension (CG tolerance
   ``PAPER_TOL``), the model the studies compare the defaults with.
-- ``PPE_SOURCES`` (``--ppe-source``) and ``SURFACES`` (``--surface``): the choices of the PPE source and of
-  the free surface (``step.Physics.source``, ``relaxation``, ``surface``).
+- ``PPE_SOURCES`` (``--ppe-source``), ``SURFACES`` (``--surface``) and ``WALLS`` (``--wall-pressure``): the choices
+  of the PPE source, the free surface and the wall pressure (``step.Physics.source``, ``relaxation``, ``surface``,
+  ``wall``).
 """
 
 from __future__ import annotations
 
-__all__ = ["PAPER_TOL", "PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES", "SURFACES", "describe"]
+__all__ = ["PAPER_TOL", "PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES", "SURFACES", "WALLS", "describe"]
 
 #: the CG tolerance of the paper's method and of its source and surface: the one their comparisons with the defaults
 #: were measured at (their summation-density source is stiff at small steps; ``step.TOL`` is checked for the defaults)
@@ -30,6 +31,11 @@ SURFACES = {
     "paper": {"surface": "paper"},
     "extrapolated": {"surface": "extrapolated"},
 }
+#: ``--wall-pressure`` name -> the ``Physics`` options it sets (``step.Physics.wall``)
+WALLS = {
+    "source": {"wall": "source"},
+    "neumann": {"wall": "neumann"},
+}
 PAPER_SOURCE_AND_SURFACE = {**PPE_SOURCES["paper"], **SURFACES["paper"], "tol": PAPER_TOL}
 
 
@@ -42,6 +48,7 @@ def _named(table: dict, physics, keys) -> str:
 
 
 def describe(physics) -> dict:
-    """The model of a ``step.Physics`` as its flags name it: ``ppe_source``, ``surface``, ``tension``."""
-    return {"ppe_source": _named(PPE_SOURCES, physics, ("source", "relaxation")),
+    """The model of a ``step.Physics`` as its flags name it: ``ppe_source``, ``surface``, ``tension``,
+    ``wall_pressure``."""
+    return {"wall_pressure": physics.wall, "ppe_source": _named(PPE_SOURCES, physics, ("source", "relaxation")),
             "surface": _named(SURFACES, physics, ("surface",)), "tension": physics.tension}

@@ -189,6 +189,26 @@ def test_ppe_source_option_reaches_the_physics():
         assert physics.relaxation == kw.get("relaxation")
 
 
+def test_wall_pressure_option_reaches_the_physics_and_the_summary(tmp_path, capsys):
+    """``--wall-pressure neumann`` sets ``Physics.wall`` and summary.json and the table name it; the default is
+    ``source``. Catches the flag dropped on its way to ``simulate`` or a summary that names the default instead."""
+    from jaxsph import dam_break
+    from jaxsph.cli import _options, _parser
+    from jaxsph.models import WALLS
+    from jaxsph.simulate import physics_for
+
+    scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01)
+    for name in WALLS:
+        args = _parser().parse_args(["run", "dam-break", "--wall-pressure", name])
+        assert physics_for(scene, **_options(args)).wall == name
+    assert physics_for(scene).wall == "source"
+    rc = main(["run", "dam-break", "--column", "0.05", "0.1", "--tank", "0.15", "0.12", "--dr", "0.01",
+               "--t-end", "0.01", "--wall-pressure", "neumann", "--out", str(tmp_path), "--quiet"])
+    assert rc == 0
+    assert json.loads((tmp_path / "summary.json").read_text())["wall_pressure"] == "neumann"
+    assert "walls neumann" in capsys.readouterr().out
+
+
 def test_surface_option_and_the_scene_model_reach_the_summary(tmp_path, capsys):
     """``--surface``/``--ppe-source`` default to the scene's model, and summary.json names what ran. Catches a
     ``--surface`` name mapped to other ``Physics`` options, the hydrostatic scene's model not used when no option is
