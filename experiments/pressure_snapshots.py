@@ -68,7 +68,7 @@ def plot() -> None:
             ax.set_ylim(-0.05, 0.9)
             ax.set_title(f"H/dr = {BUCHNER_H / dr:.0f}, T = {float(d[f't{i}']) / SCALE:.2f}", fontsize=9)
     fig.colorbar(sc, ax=axes.ravel().tolist(), label="p / (rho g H), raw, clipped to [0, 1.5]", shrink=0.8)
-    fig.savefig(FIGURE, dpi=100)
+    fig.savefig(FIGURE, dpi=80)
     plt.close(fig)
 
 
