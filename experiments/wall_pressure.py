@@ -39,15 +39,15 @@ from jaxsph.stability import energy_gain  # noqa: E402
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "results", "wall_pressure.json")
 FIGURE = os.path.join(HERE, "..", "docs", "figures", "roughness.png")
-CASES = {  # scene, end time [s], window of the means (in T for buchner, t for case 1), probe index
-    "buchner": (lambda: buchner(dr=0.015), 1.5, "T", (3.0, 5.0), 0),
-    "case1": (lambda: koshizuka_oka(dr=0.004), 0.42, "t", (0.2, 0.4), 0),
+CASES = {  # scene, end time [s], window of the means (in T for buchner, t for case 1); the first probe is read
+    "buchner": (lambda: buchner(dr=0.015), 1.5, "T", (3.0, 5.0)),
+    "case1": (lambda: koshizuka_oka(dr=0.004), 0.42, "t", (0.2, 0.4)),
 }
 
 
 def measure(case: str, wall: str, cfl: float) -> dict:
     """One run: the probe's mean, noise and the roughness over the case's window, in rho g H."""
-    make, t_end, axis, (lo, hi), k = CASES[case]
+    make, t_end, axis, (lo, hi) = CASES[case]
     scene = make()
     probes = [] if case == "buchner" else [(0.584, 0.01)]
     H = scene.column[1]
@@ -56,8 +56,8 @@ def measure(case: str, wall: str, cfl: float) -> dict:
                  check_cfl=False)
     wall_s = time.perf_counter() - t0
     scale = 1000.0 * 9.81 * H
-    t = np.asarray(r.probes[k]["t"])
-    p = np.asarray(r.probes[k]["p"]) / scale
+    t = np.asarray(r.probes[0]["t"])
+    p = np.asarray(r.probes[0]["p"]) / scale
     T = t * math.sqrt(9.81 / H)
     x = T if axis == "T" else t
     window = (x >= lo) & (x <= hi)

@@ -331,8 +331,8 @@ def run(args) -> int:
         rows.append(("note", note))
     print(_table(rows))
     probes = ", probes.csv, probes.png" if result.probes else ""
-    print(f"  wrote {written}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png, roughness.png"
-          + probes + "".join(f", {e}" for e in extra))
+    print(f"  wrote {written}/summary.json, series.csv, steps.csv, state.npz, front.png, height.png, snapshots.png, "
+          "roughness.png" + probes + "".join(f", {e}" for e in extra))
     if written != out:
         print(f"error: could not write to {out!r}; the results are in {written!r}", file=sys.stderr)
     if not result.completed and not failed:

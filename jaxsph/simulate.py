@@ -327,7 +327,7 @@ class Result:
         """``(frames,)`` the pressure roughness of each frame's last step (``step.pressure_roughness``) over
         ``rho0 g H`` (``H`` the column height); NaN at t = 0, before the first solve."""
         r = self.steps.get("pressure_roughness")
-        if r is None or self.n_sub < 1:
+        if r is None:  # no step computed
             return np.full(len(self.t), np.nan)
         per_frame = np.asarray(r)[self.n_sub - 1::self.n_sub] / (RHO0 * G * self.scene.column[1])
         return np.concatenate([[np.nan], per_frame])[:len(self.t)]

@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
@@ -473,14 +472,13 @@ def neumann_walls(system, b, pairs, kind, pos, rho0: float, g: float):
     - A dummy's pressure is its wall particle's plus ``rho0 g (y_w - y_d)``: an affine part ``c`` of
       ``p = P u + c`` (``PoissonSystem.offset``), with ``-P^T L c`` added to ``b``.
     """
-    n = pos.shape[0]
     y = pos[:, 1]
     y_own = gather(y, system.owner)
     carries = system.active if system.ext is None else system.active | system.ext.per_particle(
         jnp.ones(system.ext.rows.shape, bool), False)
     other = (system.cols != system.owner[:, None]) & gather(carries, system.cols)
-    per = jnp.sum(jnp.where(other, system.a * (gather(y_own, system.cols) - y_own[:, None]), 0.0), axis=1)
-    rows = jax.ops.segment_sum(per * rho0 * g, system.owner, num_segments=n + 1)[:n]
+    per = jnp.sum(jnp.where(other, system.a * (gather(y, system.cols) - y_own[:, None]), 0.0), axis=1)
+    rows = system.fold(per * rho0 * g)  # (cols are carriers: their own owners)
     waterline = jnp.any(pairs.valid & gather((kind == WALL) & ~system.active, pairs.idx), axis=1)
     b = jnp.where(system.active & (kind == WALL) & ~waterline, rows, b)
     c = jnp.where((kind == DUMMY) & gather(system.active, system.owner), rho0 * g * (y_own - y), 0.0)
