@@ -57,6 +57,7 @@ CLI_CASES = [
     ("a spacing that is not a number", ["koshizuka-oka", "--dr", "abc"]),
     ("an unknown PPE source", ["koshizuka-oka", "--ppe-source", "magic"]),
     ("an unknown wall pressure", ["koshizuka-oka", "--wall-pressure", "magic"]),
+    ("an unknown free-surface flag", ["koshizuka-oka", "--surface-flag", "magic"]),
 ] + [(f"{flag} {bad}", _with(flag, values[:-1] + [bad])) for bad in ("nan", "inf") for flag, values in NUMERIC.items()
 ] + [
     ("an end time shorter than the default output interval (runs)", SMALL + ["--t-end", "0.001"]),

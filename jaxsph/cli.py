@@ -12,7 +12,7 @@ import sys
 import tempfile
 
 from .config import PARAM_KEYS
-from .models import PPE_SOURCES, SURFACES, WALLS, describe
+from .models import PPE_SOURCES, SURFACE_FLAGS, SURFACES, WALLS, describe
 from .simulate import CFL_DEFAULT, CFL_RANGE
 
 SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic", "buchner")
@@ -70,13 +70,18 @@ def _parser() -> argparse.ArgumentParser:
                                     for s, (lo, hi) in CFL_RANGE.items()) + ")")
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
                    help="PPE right-hand side: paper (eq. (14) on the summation density); mixed (velocity "
-                        "divergence + 0.05 of the density source); continuity (eq. (14) on the density integrated "
+                        "divergence + 0.05 of the density source); divergence-free (the velocity divergence "
+                        "alone: the smoothest wall pressure, but water at rest creeps); continuity (eq. (14) on the density integrated "
                         "by continuity, plus 0.3 of the summation density's compression). Default: continuity")
     r.add_argument("--surface", choices=tuple(SURFACES), default=None,
                    help="free surface: paper (p = 0 on the surface particles, eq. 17); extrapolated (the surface "
                         "particles' pressure extrapolated to zero half a spacing outside them, so that water at "
                         "rest stays at rest and the pressure does no work on a divergence-free flow). Default: "
                         "extrapolated")
+    r.add_argument("--surface-flag", choices=tuple(SURFACE_FLAGS), default=None,
+                   help="which particles are on the free surface: density (eq. (17), rho* < 0.98 rho0); position "
+                        "(the divergence of the position below 1.5: a cut-off kernel support, not sparse water; "
+                        "with --ppe-source divergence-free). Default: density")
     r.add_argument("--wall-pressure", choices=tuple(WALLS), default=None,
                    help="wall particles' pressure: source (a PPE row with the PPE's source, like the fluid's); "
                         "neumann (the Neumann condition grad p = rho g on the wall rows, dummies hydrostatic "
@@ -243,6 +248,7 @@ def _options(args) -> dict:
     return {**(PPE_SOURCES[args.ppe_source] if args.ppe_source else {}),
             **(SURFACES[args.surface] if args.surface else {}),
             **({} if args.tension is None else {"tension": args.tension}),
+            **(SURFACE_FLAGS[args.surface_flag] if args.surface_flag else {}),
             **(WALLS[args.wall_pressure] if args.wall_pressure else {})}
 
 
@@ -295,6 +301,7 @@ def run(args) -> int:
                   + (f" (weight {scene.kernel_weight:g})" if scene.kernel_weight else "") + f"  h/dr={scene.h_ratio:g}"
                   + (f"  gate {scene.gate_speed:g} m/s" if scene.gate_speed else "")),
         ("model", f"PPE source {summary['ppe_source']}, surface {summary['surface']}, "
+                  f"surface flag {summary['surface_flag']}, "
                   f"tension {'yes' if summary['tension'] else 'no (p >= 0)'}, walls {summary['wall_pressure']}"),
         ("particles", f"{c['total']} (fluid {c['fluid']}, wall {c['wall']}, dummy {c['dummy']})"
                       + (f"; paper {c['paper_total']}" if c["paper_total"] else "")),

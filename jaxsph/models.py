@@ -7,14 +7,15 @@ studies use, and the naming of a ``Physics`` by them.
   particles, the pressure keeps its tension), solved to CG tolerance ``PAPER_TOL``; ``reproduce`` runs it.
 - ``PAPER_SOURCE_AND_SURFACE``: the paper's source and free surface without its tension (CG tolerance
   ``PAPER_TOL``), the model the studies compare the defaults with.
-- ``PPE_SOURCES`` (``--ppe-source``), ``SURFACES`` (``--surface``) and ``WALLS`` (``--wall-pressure``): the choices
-  of the PPE source, the free surface and the wall pressure (``step.Physics.source``, ``relaxation``, ``surface``,
-  ``wall``).
+- ``PPE_SOURCES`` (``--ppe-source``), ``SURFACES`` (``--surface``), ``SURFACE_FLAGS`` (``--surface-flag``) and
+  ``WALLS`` (``--wall-pressure``): the choices of the PPE source, the free surface, the free-surface flag and the
+  wall pressure (``step.Physics.source``, ``relaxation``, ``surface``, ``flag``, ``wall``).
 """
 
 from __future__ import annotations
 
-__all__ = ["PAPER_TOL", "PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES", "SURFACES", "WALLS", "describe"]
+__all__ = ["PAPER_TOL", "PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES", "SURFACES", "SURFACE_FLAGS", "WALLS",
+           "describe"]
 
 #: the CG tolerance of the paper's method and of its source and surface: the one their comparisons with the defaults
 #: were measured at (their summation-density source is stiff at small steps; ``step.TOL`` is checked for the defaults)
@@ -24,12 +25,18 @@ PAPER_METHOD = {"tension": True, "source": "density", "surface": "paper", "tol":
 PPE_SOURCES = {
     "paper": {"source": "density"},
     "mixed": {"source": "mixed", "relaxation": 0.05},
+    "divergence-free": {"source": "mixed", "relaxation": 0.0},
     "continuity": {"source": "continuity", "relaxation": 0.3},
 }
 #: ``--surface`` name -> the ``Physics`` options it sets
 SURFACES = {
     "paper": {"surface": "paper"},
     "extrapolated": {"surface": "extrapolated"},
+}
+#: ``--surface-flag`` name -> the ``Physics`` options it sets (``step.Physics.flag``)
+SURFACE_FLAGS = {
+    "density": {"flag": "density"},
+    "position": {"flag": "position"},
 }
 #: ``--wall-pressure`` name -> the ``Physics`` options it sets (``step.Physics.wall``)
 WALLS = {
@@ -48,7 +55,8 @@ def _named(table: dict, physics, keys) -> str:
 
 
 def describe(physics) -> dict:
-    """The model of a ``step.Physics`` as its flags name it: ``ppe_source``, ``surface``, ``tension``,
-    ``wall_pressure``."""
+    """The model of a ``step.Physics`` as its flags name it: ``ppe_source``, ``surface``, ``surface_flag``,
+    ``tension``, ``wall_pressure``."""
     return {"wall_pressure": physics.wall, "ppe_source": _named(PPE_SOURCES, physics, ("source", "relaxation")),
-            "surface": _named(SURFACES, physics, ("surface",)), "tension": physics.tension}
+            "surface": _named(SURFACES, physics, ("surface",)), "surface_flag": physics.flag,
+            "tension": physics.tension}

@@ -38,7 +38,8 @@ from .neighbours import Grid, Neighbours, build_neighbours
 from .operators import density, divergence, gather, make_pairs, pressure_gradient, shepard_average, viscous_acceleration
 from .particles import DUMMY, FLUID, PAD, WALL, Particles
 from .pressure import Aggregates, assemble_ppe, solve_ppe, unknowns
-from .surface import (DELTA, EDGE, SURFACES, extrapolation, flat_gradient, flat_weight, free_surface, pressure_factor,
+from .surface import (DELTA, EDGE, FLAGS, SURFACES, extrapolation, flat_gradient, flat_weight, free_surface,
+                      pressure_factor,
                       surface_factor)
 
 #: the PPE source terms (``Physics.source``)
@@ -78,18 +79,16 @@ class Physics(eqx.Module):
         coarse: the aggregates of the two-level preconditioner (``pressure.Aggregates``); ``None``: Jacobi
             only. ``simulate.physics_for`` lays boxes of ``COARSE_BOX`` spacings over the tank.
         coarse_every: integer >= 1: with ``State.coarse``, ``A_c^-1`` is recomputed every ``coarse_every``
-            steps and reused in between. A stale ``A_c`` is still SPD: it changes the CG count, not ``p``.
+            steps and reused in between (a stale ``A_c`` changes the CG count, not ``p``).
         surface: the free-surface treatment, one of ``SURFACES``. ``"extrapolated"`` (default, module
             ``surface``): the surface particles' pressure extrapolated to zero half a spacing outside them, its
             factor ``kappa`` in eq. (7), wet walls at the water line, no force from dry walls, eq. (7) and the
             divergence in ``rho0``. ``"paper"``: p = 0 on the surface particles (eq. 17), eq. (7) in ``rho*``.
-        source: the PPE right-hand side, one of ``SOURCES``. ``"continuity"`` (default):
-            ``(gamma (rho0 - rho_c) + rho_c dt div u* + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, with ``rho_c``
-            (``Particles.rho``, ``rho0`` on the free surface) integrated by ``d rho / dt = -rho div u`` and
-            ``gamma = DENSITY_CORRECTION``;
-            ``"density"`` (the paper's eq. 14): ``(rho0 - rho*) / (rho0 dt^2)``, which reads a truncated support as
-            expansion and is stiff at small dt (docs/decisions.md); ``"mixed"`` (Asai et al. 2012):
-            ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``.
+        source: the PPE right-hand side, one of ``SOURCES``. ``"continuity"`` (default): ``(gamma (rho0 - rho_c)
+            + rho_c dt div u* + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, ``rho_c`` (``Particles.rho``, ``rho0``
+            on the free surface) integrated by ``d rho / dt = -rho div u``, ``gamma = DENSITY_CORRECTION``;
+            ``"density"`` (eq. 14): ``(rho0 - rho*) / (rho0 dt^2)``, stiff at small dt (docs/decisions.md);
+            ``"mixed"`` (Asai et al. 2012): ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``.
         relaxation: ``alpha`` in [0, 1] of the ``"mixed"`` (required) and ``"continuity"`` sources; ``None``:
             ``RELAXATION`` for ``"continuity"``; must be ``None`` for ``"density"``.
         tension: ``False`` (default): ``p <- max(p, 0)`` after the solve (as in MPS, Koshizuka & Oka), before the
@@ -97,6 +96,8 @@ class Physics(eqx.Module):
             source reads an expansion, which can throw particles apart (docs/decisions.md).
         wall: the wall pressure, one of ``WALL_PRESSURES``: ``"source"`` (default), wall rows with the PPE's
             source; ``"neumann"``, the Neumann condition at the wall (``neumann_walls``; docs/decisions.md).
+        flag: the free-surface flag, one of ``FLAGS`` (``surface.free_surface``): ``"density"`` (default, eq. 17)
+            or ``"position"`` (a cut-off support, not sparse water; docs/decisions.md).
         walls: ``(x_left, x_right, y_floor, y_top)`` [m]: the wall rows' centre lines and the wall top of a
             rectangular tank (set by ``simulate.physics_for``); ``None``: no guard. Fluid whose step would cross
             a wall row from inside (below the top) is stopped half a spacing inside, its velocity into the wall
@@ -120,6 +121,7 @@ class Physics(eqx.Module):
     relaxation: float | None = eqx.field(static=True, default=None)
     tension: bool = eqx.field(static=True, default=False)
     wall: str = eqx.field(static=True, default="source")
+    flag: str = eqx.field(static=True, default="density")
     walls: tuple[float, float, float, float] | None = eqx.field(
         static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
 
@@ -130,6 +132,8 @@ class Physics(eqx.Module):
             raise ValueError(f"source: {self.source!r} is not one of {SOURCES}")
         if self.wall not in WALL_PRESSURES:
             raise ValueError(f"wall: {self.wall!r} is not one of {WALL_PRESSURES}")
+        if self.flag not in FLAGS:
+            raise ValueError(f"flag: {self.flag!r} is not one of {FLAGS}")
         if self.surface not in SURFACES:
             raise ValueError(f"surface: {self.surface!r} is not one of {SURFACES}")
         if self.relaxation is not None:
@@ -440,7 +444,8 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
     coarse matrix ``cache`` (``None`` without a ``CoarseCache``). ``rows``: the capacity of the extrapolated
     surface's rows (``Grid.surface_rows``; default: one per particle).
     """
-    free = free_surface(pairs, r_star, rho_star, P.kind, physics.rho0, physics.beta, physics.dr, physics.surface)
+    free = free_surface(pairs, r_star, rho_star, P.kind, physics.rho0, physics.beta, physics.dr, physics.surface,
+                        physics.flag)
     model = _SurfaceModel(physics, pairs, P, rho_star, free, kernel, h_ratio, P.capacity if rows is None else rows)
     source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
     if physics.source != "density":

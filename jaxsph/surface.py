@@ -34,7 +34,8 @@ from .neighbours import compact
 from .operators import Pairs, gather
 from .particles import FLUID, WALL
 
-__all__ = ["SURFACES", "DELTA", "EDGE", "SurfaceRows", "free_surface", "extrapolation", "donor_slots", "pressure_factor", "flat_weight",
+__all__ = ["SURFACES", "DELTA", "EDGE", "FLAGS", "POSITION_DIVERGENCE", "SurfaceRows", "free_surface",
+           "position_divergence", "extrapolation", "donor_slots", "pressure_factor", "flat_weight",
            "flat_gradient", "surface_factor"]
 
 #: the free-surface treatments (``step.Physics.surface``): the paper's (p = 0 on the surface particles,
@@ -45,19 +46,39 @@ DELTA = 0.5
 #: a free particle whose ``|sum_j V_j grad W_sj|`` is below this fraction of a flat surface's (``flat_gradient``)
 #: sits in a void inside the water, not on its surface, and keeps p = 0 (a pressure there would hold the void open)
 EDGE = 0.5
+#: the free-surface flags (``step.Physics.flag``): eq. (17) on the summation density, or the position divergence
+FLAGS = ("density", "position")
+#: a particle whose position divergence (``position_divergence``) is below this is on the free surface
+#: (``flag="position"``; Lee et al. 2008 use 1.5 in 2D)
+POSITION_DIVERGENCE = 1.5
 
 
-def free_surface(pairs: Pairs, pos, rho, kind, rho0: float, beta: float, dr: float, surface: str) -> Bool[Array, " n"]:
-    """``(n,)`` the fluid and wall particles on the free surface: ``rho* < beta rho0`` (eq. 17); with
-    ``surface="extrapolated"`` a wall particle with a fluid neighbour at or above ``dr / 2`` below its height
-    is wet, whatever its density (the water line's wall particles keep a pressure)."""
+def free_surface(pairs: Pairs, pos, rho, kind, rho0: float, beta: float, dr: float, surface: str,
+                 flag: str = "density") -> Bool[Array, " n"]:
+    """``(n,)`` the fluid and wall particles on the free surface.
+
+    ``flag="density"``: ``rho* < beta rho0`` (eq. 17). ``flag="position"``: the divergence of the position,
+    ``div r_i = -sum_j dr^2 r_ij . grad_i W_ij``, below ``POSITION_DIVERGENCE`` (Lee et al. 2008); it is 2 on a full
+    lattice support and about 1 on a flat surface, and it reads a truncated support, not an expanded one, so
+    water that is only sparse is not flagged. With ``surface="extrapolated"`` a wall particle with a fluid
+    neighbour at or above ``dr / 2`` below its height is wet either way (the water line's wall particles keep a
+    pressure)."""
     solid = (kind == FLUID) | (kind == WALL)
-    free = solid & (rho < beta * rho0)
+    if flag == "position":
+        free = solid & (position_divergence(pairs, dr) < POSITION_DIVERGENCE)
+    else:
+        free = solid & (rho < beta * rho0)
     if surface == "extrapolated":
         y = pos[:, 1]
         beside = pairs.valid & gather(kind == FLUID, pairs.idx) & (gather(y, pairs.idx) >= y[:, None] - 0.5 * dr)
         free = free & ~((kind == WALL) & jnp.any(beside, axis=1))
     return free
+
+
+def position_divergence(pairs: Pairs, dr: float) -> Float[Array, " n"]:
+    """``(n,)`` ``div r_i = -sum_j V r_ij . grad_i W_ij`` with the lattice volume ``V = dr^2``: 2 (the dimension)
+    inside the water, smaller where the kernel support is cut off by a free surface."""
+    return -jnp.sum(jnp.where(pairs.valid, dr * dr * jnp.sum(pairs.rij * pairs.grad, axis=-1), 0.0), axis=1)
 
 
 class SurfaceRows(eqx.Module):

@@ -182,10 +182,10 @@ def test_ppe_source_option_reaches_the_physics():
     from jaxsph.simulate import physics_for
 
     scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01)
-    assert set(PPE_SOURCES) == {"paper", "mixed", "continuity"}
+    assert set(PPE_SOURCES) == {"paper", "mixed", "divergence-free", "continuity"}
     for name, kw in PPE_SOURCES.items():
         physics = physics_for(scene, **kw)
-        assert physics.source == {"paper": "density"}.get(name, name)
+        assert physics.source == {"paper": "density", "divergence-free": "mixed"}.get(name, name)
         assert physics.relaxation == kw.get("relaxation")
 
 
@@ -207,6 +207,27 @@ def test_wall_pressure_option_reaches_the_physics_and_the_summary(tmp_path, caps
     assert rc == 0
     assert json.loads((tmp_path / "summary.json").read_text())["wall_pressure"] == "neumann"
     assert "walls neumann" in capsys.readouterr().out
+
+
+def test_surface_flag_and_divergence_free_source_reach_the_physics_and_the_summary(tmp_path, capsys):
+    """``--surface-flag position --ppe-source divergence-free`` run as ``Physics(flag="position", source="mixed",
+    relaxation=0)``, and summary.json and the table name them. Catches a flag name mapped to the other flag, or a
+    divergence-free source that keeps a density term."""
+    from jaxsph import dam_break
+    from jaxsph.cli import _options, _parser
+    from jaxsph.simulate import physics_for
+
+    scene = dam_break(column=(0.05, 0.1), tank=(0.15, 0.12), dr=0.01)
+    args = _parser().parse_args(["run", "dam-break", "--surface-flag", "position", "--ppe-source", "divergence-free"])
+    physics = physics_for(scene, **_options(args))
+    assert (physics.flag, physics.source, physics.alpha) == ("position", "mixed", 0.0)
+    assert physics_for(scene).flag == "density"
+    assert main(["run", "dam-break", "--column", "0.05", "0.1", "--tank", "0.15", "0.12", "--dr", "0.01",
+                 "--t-end", "0.01", "--surface-flag", "position", "--ppe-source", "divergence-free",
+                 "--out", str(tmp_path), "--quiet"]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert (s["surface_flag"], s["ppe_source"]) == ("position", "divergence-free")
+    assert "surface flag position" in capsys.readouterr().out
 
 
 def test_surface_option_and_the_scene_model_reach_the_summary(tmp_path, capsys):

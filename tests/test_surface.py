@@ -128,3 +128,30 @@ def test_water_line_walls_are_wet():
     assert beside.sum() == 10 and not free[beside].any()
     assert paper[side & np.isclose(y, top)].all()  # eq. (17) alone puts the water line's wall particle on it
     assert free[side & (y > top + 1.5 * DR)].all()
+
+
+def test_position_flag_reads_a_cut_off_support_not_sparse_water():
+    """``flag="position"`` (``position_divergence`` below 1.5): on the lattice at rest it flags the top row only, as
+    eq. (17) does (the divergence is 1.98 inside, 1.28 on the top row and 1.92 on the second). Spread uniformly by
+    2 % (each particle's density 4 % low), eq. (17) flags every particle while the position flag still flags the
+    top row only. Catches the divergence's sign or factor, or a flag that reads the density."""
+    from jaxsph.surface import POSITION_DIVERGENCE, position_divergence
+
+    k, pairs, mass, pos, rows, middle = _lattice()
+    kind = jnp.full(len(pos), FLUID)
+    divr = np.asarray(position_divergence(pairs, DR))
+    inside = middle & (rows >= 3) & (rows <= NY - 4)
+    np.testing.assert_allclose(divr[inside], 1.982, atol=0.005)
+    assert POSITION_DIVERGENCE == 1.5
+    for scale in (1.0, 1.02):
+        spread = pos * scale
+        p2 = make_pairs(spread, build_neighbours(spread, jnp.ones(len(pos), bool), 2 * 1.2 * DR * 1.05,
+                        make_grid((-DR, -DR), ((NX + 2) * DR, (NY + 2) * DR), 2 * 1.2 * DR * 1.05, DR)), k, 1.2 * DR)
+        rho = density(p2, mass)
+        by_pos = np.asarray(free_surface(p2, spread, rho, kind, RHO, 0.98, DR, "extrapolated", "position"))
+        by_rho = np.asarray(free_surface(p2, spread, rho, kind, RHO, 0.98, DR, "extrapolated", "density"))
+        assert by_pos[middle & (rows == 0)].all() and not by_pos[middle & (rows >= 1) & (rows <= NY - 2)].any()
+        if scale == 1.0:
+            assert (by_rho[middle] == by_pos[middle]).all()
+        else:
+            assert by_rho[middle & (rows >= 1) & (rows <= NY - 2)].all()
