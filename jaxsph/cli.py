@@ -71,8 +71,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
                    help="PPE right-hand side: paper (eq. (14) on the summation density); mixed (velocity "
                         "divergence + 0.05 of the density source); divergence-free (the velocity divergence "
-                        "alone: the smoothest wall pressure, but water at rest creeps); continuity (eq. (14) on the density integrated "
-                        "by continuity, plus 0.3 of the summation density's compression). Default: continuity")
+                        "alone: the smoothest wall pressure, but water at rest creeps); continuity (eq. (14) on the "
+                        "density integrated by continuity, plus 0.3 of the summation density's compression). "
+                        "Default: continuity")
     r.add_argument("--surface", choices=tuple(SURFACES), default=None,
                    help="free surface: paper (p = 0 on the surface particles, eq. 17); extrapolated (the surface "
                         "particles' pressure extrapolated to zero half a spacing outside them, so that water at "

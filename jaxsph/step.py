@@ -39,8 +39,7 @@ from .operators import density, divergence, gather, make_pairs, pressure_gradien
 from .particles import DUMMY, FLUID, PAD, WALL, Particles
 from .pressure import Aggregates, assemble_ppe, solve_ppe, unknowns
 from .surface import (DELTA, EDGE, FLAGS, SURFACES, extrapolation, flat_gradient, flat_weight, free_surface,
-                      pressure_factor,
-                      surface_factor)
+                      pressure_factor, surface_factor)
 
 #: the PPE source terms (``Physics.source``)
 SOURCES = ("density", "mixed", "continuity")
