@@ -15,6 +15,9 @@ from .config import PARAM_KEYS
 from .models import PPE_SOURCES, SURFACE_FLAGS, SURFACES, WALLS, describe
 from .simulate import CFL_DEFAULT, CFL_RANGE
 
+#: the model flags that name a table of ``Physics`` options (``models``), by destination
+MODEL_FLAGS = (("ppe_source", PPE_SOURCES), ("surface", SURFACES), ("surface_flag", SURFACE_FLAGS),
+               ("wall_pressure", WALLS))
 SCENE_NAMES = ("dam-break", "koshizuka-oka", "cruchaga", "hydrostatic", "buchner")
 
 
@@ -246,11 +249,11 @@ def _plan(scene, args):
 
 def _options(args) -> dict:
     """The ``Physics`` options the model flags set."""
-    return {**(PPE_SOURCES[args.ppe_source] if args.ppe_source else {}),
-            **(SURFACES[args.surface] if args.surface else {}),
-            **({} if args.tension is None else {"tension": args.tension}),
-            **(SURFACE_FLAGS[args.surface_flag] if args.surface_flag else {}),
-            **(WALLS[args.wall_pressure] if args.wall_pressure else {})}
+    opts = {} if args.tension is None else {"tension": args.tension}
+    for dest, table in MODEL_FLAGS:
+        if getattr(args, dest):
+            opts.update(table[getattr(args, dest)])
+    return opts
 
 
 def run(args) -> int:

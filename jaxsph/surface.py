@@ -58,8 +58,8 @@ def free_surface(pairs: Pairs, pos, rho, kind, rho0: float, beta: float, dr: flo
     """``(n,)`` the fluid and wall particles on the free surface.
 
     ``flag="density"``: ``rho* < beta rho0`` (eq. 17). ``flag="position"``: the divergence of the position,
-    ``div r_i = -sum_j dr^2 r_ij . grad_i W_ij``, below ``POSITION_DIVERGENCE`` (Lee et al. 2008); it is 2 on a full
-    lattice support and about 1 on a flat surface, and it reads a truncated support, not an expanded one, so
+    ``div r_i = -sum_j dr^2 r_ij . grad_i W_ij``, below ``POSITION_DIVERGENCE`` (Lee et al. 2008); about 2 on a full
+    lattice support and 1.3 on a flat surface's top row, it reads a truncated support, not an expanded one, so
     water that is only sparse is not flagged. With ``surface="extrapolated"`` a wall particle with a fluid
     neighbour at or above ``dr / 2`` below its height is wet either way (the water line's wall particles keep a
     pressure)."""
@@ -76,8 +76,8 @@ def free_surface(pairs: Pairs, pos, rho, kind, rho0: float, beta: float, dr: flo
 
 
 def position_divergence(pairs: Pairs, dr: float) -> Float[Array, " n"]:
-    """``(n,)`` ``div r_i = -sum_j V r_ij . grad_i W_ij`` with the lattice volume ``V = dr^2``: 2 (the dimension)
-    inside the water, smaller where the kernel support is cut off by a free surface."""
+    """``(n,)`` ``div r_i = -sum_j V r_ij . grad_i W_ij`` with the lattice volume ``V = dr^2``: about 2 (the
+    dimension) inside the water, smaller where the kernel support is cut off by a free surface."""
     return -jnp.sum(jnp.where(pairs.valid, dr * dr * jnp.sum(pairs.rij * pairs.grad, axis=-1), 0.0), axis=1)
 
 
