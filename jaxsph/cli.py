@@ -85,12 +85,14 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--surface-flag", choices=tuple(SURFACE_FLAGS), default=None,
                    help="which particles are on the free surface: density (eq. (17), rho* < 0.98 rho0); position "
                         "(the divergence of the position below 1.5: a cut-off kernel support, not sparse water; "
-                        "with --ppe-source divergence-free). Default: density")
+                        "with --ppe-source divergence-free or --wall-pressure hydrostatic). Default: density")
     r.add_argument("--wall-pressure", choices=tuple(WALLS), default=None,
                    help="wall particles' pressure: source (a PPE row with the PPE's source, like the fluid's); "
                         "neumann (the Neumann condition grad p = rho g on the wall rows, dummies hydrostatic "
-                        "below their wall: a wall-pressure mean that does not move with the time step). "
-                        "Default: source")
+                        "below their wall: a wall-pressure mean that does not move with the time step); "
+                        "hydrostatic (a PPE that still water solves exactly, the density terms relaxed over a "
+                        "time instead of per step; with --surface-flag position: a smoother wall pressure, "
+                        "docs/decisions.md). Default: source")
     r.add_argument("--tension", dest="tension", action="store_true", default=None,
                    help="keep the PPE's negative pressures (the paper's method; they can pull particles "
                         "together and kick them apart at fine spacings). Default: negative pressures are set "

@@ -42,6 +42,7 @@ SURFACE_FLAGS = {
 WALLS = {
     "source": {"wall": "source"},
     "neumann": {"wall": "neumann"},
+    "hydrostatic": {"wall": "hydrostatic"},
 }
 PAPER_SOURCE_AND_SURFACE = {**PPE_SOURCES["paper"], **SURFACES["paper"], "tol": PAPER_TOL}
 

@@ -56,7 +56,7 @@ from .surface import SurfaceRows
 SOLUTION = "ppe_solution"
 
 __all__ = ["PoissonSystem", "SOLUTION", "unknowns", "Aggregates", "make_aggregates", "coarse_aggregates", "coarse_inverse", "assemble_ppe",
-           "solve_ppe", "pcg", "SolveInfo"]
+           "solve_ppe", "pcg", "SolveInfo", "complete_supports"]
 
 
 class PoissonSystem(eqx.Module):
@@ -74,6 +74,8 @@ class PoissonSystem(eqx.Module):
         agg: ``(n,)`` aggregate of each unknown (``n_c`` elsewhere), or None (Jacobi only).
         coarse_inv: ``(n_c, n_c)`` ``A_c^-1`` of the coarse correction, or None.
         ext: the surface rows of ``P`` (``surface.SurfaceRows``), or None (p = 0 on the surface).
+        offset: ``(n,)`` an affine part ``c`` of the pressure, ``p = P u + c`` (``offset_rhs``), or None.
+        extra: ``(n,)`` a diagonal ``E`` added to ``L``, ``A = P^T (L + E) P`` (``complete_supports``), or None.
     """
 
     idx: Int[Array, "n k"]
@@ -87,6 +89,7 @@ class PoissonSystem(eqx.Module):
     coarse_inv: Float[Array, "c c"] | None = None
     ext: SurfaceRows | None = None
     offset: Float[Array, " n"] | None = None
+    extra: Float[Array, " n"] | None = None
 
     @property
     def wet(self) -> Bool[Array, " n"]:
@@ -125,7 +128,10 @@ class PoissonSystem(eqx.Module):
         """``A u``: ``P^T L P u`` on unknowns, ``u`` elsewhere, with ``(L p)_i = sum_j a_ij (p_i - p_j)``; one gather
         per pair: ``p_j = (P u)_j`` at a neighbour is read at ``cols``, not through ``owner``."""
         own = self._own(u)
-        lpu = self.a_sum * gather(own, self.owner) - jnp.sum(self.a * gather(own, self.cols), axis=1)
+        p_i = gather(own, self.owner)
+        lpu = self.a_sum * p_i - jnp.sum(self.a * gather(own, self.cols), axis=1)
+        if self.extra is not None:
+            lpu = lpu + self.extra * p_i
         return jnp.where(self.active, self.fold_t(lpu), u)
 
     def precondition(self, r: Float[Array, " n"]) -> Float[Array, " n"]:
@@ -136,6 +142,32 @@ class PoissonSystem(eqx.Module):
         nc = self.coarse_inv.shape[0]
         rc = jax.ops.segment_sum(r, self.agg, num_segments=nc + 1)[:nc]
         return z + gather(self.coarse_inv @ rc, self.agg)
+
+
+def complete_supports(system: PoissonSystem, pairs: Pairs, delta: float) -> PoissonSystem:
+    """``system`` with the completion of the supports that the free surface cuts off (``PoissonSystem.extra``).
+
+    On a full support ``sum_j a_ij (r_j - r_i) = 0`` and ``L`` of a linear pressure vanishes; where the surface
+    cuts the support off, ``m_i = sum_j a_ij (r_j - r_i)`` points into the water and ``(L p)_i`` of the field that
+    falls linearly to 0 at the surface, ``d_i`` above ``i`` along the normal ``n_i``, misses the flux of the absent
+    neighbours, ``(p_i / d_i) |n_i . m_i|``. The diagonal ``E_i = max(-n_i . m_i, 0) / d_i`` puts it back: on the
+    surface rows (``d = delta``, the surface's distance [m]) and on their donors (``n``, ``d``: the rows' normals and
+    donor depths averaged with the weights ``e_sj``). ``E >= 0``, so ``A`` stays SPD.
+    """
+    ext = system.ext
+    m = jnp.sum(system.a[..., None] * -pairs.rij, axis=1)  # (n, 2)
+    w = ext.scatter(ext.e)
+    row = ext.per_particle(jnp.ones(ext.rows.shape, bool), False)
+    normal = jnp.stack([jnp.where(row, ext.per_particle(ext.normal[:, i]), ext.scatter(ext.e * ext.normal[:, i:i + 1]))
+                        for i in range(2)], axis=1)
+    size = jnp.linalg.norm(normal, axis=1, keepdims=True)
+    normal = normal / jnp.where(size > 0, size, 1.0)
+    depth = jnp.where(row, delta, ext.scatter(ext.e * ext.depth) / jnp.where(w > 0, w, 1.0))
+    near = row | ((w > 0) & system.active)
+    extra = jnp.where(near, jnp.maximum(-jnp.sum(normal * m, axis=1), 0.0) / jnp.maximum(depth, delta), 0.0)
+    extra = extra.astype(system.a.dtype)
+    diag = system.diag + jnp.where(system.active, extra, 0.0) + ext.scatter(ext.e**2 * gather(extra, ext.rows)[:, None])
+    return eqx.tree_at(lambda q: (q.extra, q.diag), system, (extra, diag), is_leaf=lambda x: x is None)
 
 
 class Aggregates(eqx.Module):
@@ -246,7 +278,7 @@ def unknowns(kind, wall_of, free) -> tuple[Bool[Array, " n"], Int[Array, " n"]]:
 
 def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: float, source,
                  boxes: Aggregates | None = None, pos=None, coarse_inv=None, refresh=None, free=None,
-                 extrapolation: SurfaceRows | None = None, fold=1.0):
+                 extrapolation: SurfaceRows | None = None, fold=1.0, keep=None):
     """The PPE at the predicted positions.
 
     Args:
@@ -262,6 +294,7 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         coarse_inv, refresh: a ``(n_c, n_c)`` ``A_c^-1`` from an earlier step, reused unless the traced
             flag ``refresh`` is set (then recomputed, under ``lax.cond``). The aggregates are always those of
             ``pos``; a stale ``A_c`` only changes how fast CG converges (``M`` stays SPD), not the solution.
+        keep: ``(n, k)`` the pairs in the Laplacian (default: every pair); a symmetric mask keeps ``A`` symmetric.
     Returns:
         ``(system, b, free_surface)``: the operator, the right-hand side ``b_i = -m_i s_i`` on unknowns
         (0 elsewhere), and the ``(n,)`` free-surface flag.
@@ -271,6 +304,8 @@ def assemble_ppe(pairs: Pairs, rho, mass, kind, wall_of, rho0: float, beta: floa
         free = ((kind == FLUID) | (kind == WALL)) & (rho < beta * rho0)
     active, owner = unknowns(kind, wall_of, free)
     a = laplacian_weights(pairs, rho, mass)
+    if keep is not None:
+        a = jnp.where(keep, a, 0.0)
     same = gather(owner, pairs.idx) == owner[:, None]
     a_sum = jnp.sum(a, axis=1)
     row = a_sum - jnp.sum(jnp.where(same, a, 0.0), axis=1)

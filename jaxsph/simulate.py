@@ -29,7 +29,7 @@ from .particles import FLUID, PAD
 from .pressure import make_aggregates
 from .probes import check_probes, probe_pressure
 from .scenes import Scene, check_parameters
-from .step import Params, Physics, State, kernel_and_h, make_step, n_substeps, time_step, with_coarse
+from .step import DENSITY_TIME, Params, Physics, State, kernel_and_h, make_step, n_substeps, time_step, with_coarse
 
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "output_interval",
            "CFL_MAX", "CFL_RANGE", "SERIES", "CFL_DEFAULT", "default_cfl"]
@@ -113,7 +113,9 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
     ``coarse``: side of the PPE's coarse-correction boxes in spacings (``pressure.Aggregates``, laid
     over the tank up to its wall height; enlarged so that there are at most ``COARSE_MAX_BOXES``);
     ``None``: Jacobi preconditioning only. The coarse matrix is recomputed every ``COARSE_EVERY`` steps
-    (``coarse_every=...`` to change it).
+    (``coarse_every=...`` to change it). With ``wall="hydrostatic"`` the flag is ``"position"`` and, without a
+    ``relaxation``, the density terms relax over ``density_time = DENSITY_TIME h / U`` (``U`` the scene's velocity
+    scale), unless they are given.
     """
     defaults = dict(scene.physics)
     if "source" in kw:  # the caller's source comes with its own relaxation (or none)
@@ -132,6 +134,10 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
     if boxes is not None:
         kw.setdefault("coarse_every", COARSE_EVERY)
     kw.setdefault("walls", (-0.5 * scene.dr, scene.length + 0.5 * scene.dr, -0.5 * scene.dr, scene.wall_top))
+    if kw.get("wall") == "hydrostatic":
+        kw.setdefault("flag", "position")
+        if kw.get("relaxation") is None:
+            kw.setdefault("density_time", DENSITY_TIME * scene.h_ratio * scene.dr / scene.velocity_scale)
     return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
                    moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
 

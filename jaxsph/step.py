@@ -37,14 +37,14 @@ from .kernels import Kernel
 from .neighbours import Grid, Neighbours, build_neighbours
 from .operators import density, divergence, gather, make_pairs, pressure_gradient, shepard_average, viscous_acceleration
 from .particles import DUMMY, FLUID, PAD, WALL, Particles
-from .pressure import Aggregates, assemble_ppe, solve_ppe, unknowns
+from .pressure import Aggregates, assemble_ppe, complete_supports, solve_ppe, unknowns
 from .surface import (DELTA, EDGE, FLAGS, SURFACES, extrapolation, flat_gradient, flat_weight, free_surface,
                       pressure_factor, surface_factor)
 
 #: the PPE source terms (``Physics.source``)
 SOURCES = ("density", "mixed", "continuity")
 #: the wall pressures (``Physics.wall``): the PPE's source on the wall rows, or the Neumann condition at the wall
-WALL_PRESSURES = ("source", "neumann")
+WALL_PRESSURES = ("source", "neumann", "hydrostatic")
 #: the continuity source's relaxation factor when none is given (``Physics.relaxation``)
 RELAXATION = 0.3
 #: the fraction of the continuity density's error ``rho0 - rho_c`` that one step's PPE removes. Removing all
@@ -52,11 +52,15 @@ RELAXATION = 0.3
 #: oscillation that gains energy at small time steps and fine spacings (docs/decisions.md)
 DENSITY_CORRECTION = 0.5
 
+#: the relaxation time of the density terms with the hydrostatic walls, in ``h / U`` (``simulate.physics_for``; ``U``
+#: the scene's velocity scale): ten steps at C = 0.35, whatever the step (docs/decisions.md)
+DENSITY_TIME = 3.5
+
 #: the default relative CG tolerance of the PPE (``Physics.tol``): the front and the density error of the dam
 #: breaks are those of a 100x tighter solve, at 0.6 of its CG iterations (docs/decisions.md)
 TOL = 1e-3
 
-__all__ = ["TOL", "SOURCES", "SURFACES", "WALL_PRESSURES", "neumann_walls", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
+__all__ = ["TOL", "DENSITY_TIME", "hydrostatic_walls", "SOURCES", "SURFACES", "WALL_PRESSURES", "neumann_walls", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
            "pressure_roughness", "time_step", "with_coarse", "kernel_and_h", "search"]
 
 
@@ -121,6 +125,7 @@ class Physics(eqx.Module):
     tension: bool = eqx.field(static=True, default=False)
     wall: str = eqx.field(static=True, default="source")
     flag: str = eqx.field(static=True, default="density")
+    density_time: float | None = eqx.field(static=True, default=None)
     walls: tuple[float, float, float, float] | None = eqx.field(
         static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
 
@@ -135,6 +140,17 @@ class Physics(eqx.Module):
             raise ValueError(f"flag: {self.flag!r} is not one of {FLAGS}")
         if self.surface not in SURFACES:
             raise ValueError(f"surface: {self.surface!r} is not one of {SURFACES}")
+        if self.wall == "hydrostatic" and (self.surface != "extrapolated" or self.flag != "position"):
+            raise ValueError("wall: 'hydrostatic' needs surface='extrapolated' (it completes the surface rows' supports) "
+                             "and flag='position' (with eq. (17)'s flag its wall pressure is as noisy as the defaults')")
+        if self.density_time is not None and self.relaxation is not None:
+            raise ValueError("density_time: sets the relaxation of both density terms; leave relaxation=None")
+        if self.density_time is not None and self.source != "continuity":
+            raise ValueError("density_time: only the 'continuity' PPE source has density terms to relax")
+        if self.density_time is not None and (isinstance(self.density_time, bool)
+                                              or not isinstance(self.density_time, (int, float))
+                                              or not 0.0 < self.density_time < math.inf):
+            raise ValueError(f"density_time: {self.density_time!r} outside the allowed range (0, inf) s")
         if self.relaxation is not None:
             if self.source == "density":
                 raise ValueError("relaxation: only the 'mixed' and 'continuity' PPE sources take a relaxation factor")
@@ -143,6 +159,16 @@ class Physics(eqx.Module):
                 raise ValueError(f"relaxation: {self.relaxation!r} outside the allowed range [0, 1]")
         elif self.source == "mixed":
             raise ValueError("relaxation: the 'mixed' PPE source needs a relaxation factor alpha in [0, 1]")
+
+    def gamma(self, dt: float) -> float:
+        """The share of ``rho0 - rho_c`` that one step's continuity source removes: ``min(dt / density_time, 1)``,
+        or ``DENSITY_CORRECTION`` without a ``density_time``."""
+        return DENSITY_CORRECTION if self.density_time is None else min(dt / self.density_time, 1.0)
+
+    def alpha_at(self, dt: float) -> float:
+        """The share of the summation density's compression that one step's source removes: ``min(dt / density_time,
+        1)``, or ``alpha`` without a ``density_time``."""
+        return self.alpha if self.density_time is None else min(dt / self.density_time, 1.0)
 
     @property
     def alpha(self) -> float:
@@ -341,7 +367,7 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         p, solve = solve_ppe(system, b, P.p, physics.tol, physics.maxiter, physics.solver)
         if not physics.tension:
             p = jnp.maximum(p, 0.0)
-        grad_p = model.gradient(p)
+        grad_p = model.gradient(p, fl | (p > 0) if physics.wall == "hydrostatic" else None)
         u_new = jnp.where(fluid, u_star - grad_p * dt, P.vel)
         pos_new = jnp.where(fluid, P.pos + 0.5 * (u_new + P.vel) * dt, r_star)  # eq. (16)
         stops = jnp.zeros((), jnp.int32)
@@ -357,7 +383,10 @@ def make_step(physics: Physics, grid: Grid, dt: float):
         rho_new = rho_star
         if physics.source == "continuity":  # rho0 again on the free surface, dummies and padding
             rho_new = P.rho * (1.0 - dt * model.divergence(u_new))
-            rho_new = jnp.where(free | (kind_new == DUMMY) | (kind_new == PAD), physics.rho0, rho_new)
+            reset = free | (kind_new == DUMMY) | (kind_new == PAD)
+            if physics.wall == "hydrostatic":
+                reset = reset | (kind_new == WALL)
+            rho_new = jnp.where(reset, physics.rho0, rho_new)
         u_new = jnp.where(gone[:, None], 0.0, u_new)
         new = eqx.tree_at(lambda q: (q.pos, q.vel, q.rho, q.p, q.kind), P,
                           (pos_new, u_new, rho_new, p, kind_new))
@@ -424,9 +453,11 @@ class _SurfaceModel:
         kappa = surface_factor(pressure_factor(kernel, h_ratio), ext.z / flat_weight(kernel, h_ratio, physics.dr))
         self.kappa = ext.per_particle(kappa.astype(rho_star.dtype), 1.0)  # (the lattice sums are float64)
 
-    def gradient(self, p):
-        """``(n, 2)`` eq. (7), ``grad p / rho``, with the surface rows' pressure times ``kappa`` (1 elsewhere)."""
-        return pressure_gradient(self.pairs, self.kappa * p, self.rho, self.force_mass)
+    def gradient(self, p, exerts=None):
+        """``(n, 2)`` eq. (7), ``grad p / rho``, with the surface rows' pressure times ``kappa`` (1 elsewhere);
+        ``exerts`` ``(n,)``: the particles in the sum (default: fluid and wet boundary particles)."""
+        mass = self.force_mass if exerts is None else jnp.where(exerts, self.mass, 0.0)
+        return pressure_gradient(self.pairs, self.kappa * p, self.rho, mass)
 
     def divergence(self, vel):
         """``(n,)`` ``div u`` (``operators.divergence``)."""
@@ -445,6 +476,9 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
     """
     free = free_surface(pairs, r_star, rho_star, P.kind, physics.rho0, physics.beta, physics.dr, physics.surface,
                         physics.flag)
+    keep = None
+    if physics.wall == "hydrostatic":
+        free, keep = _hydrostatic_supports(pairs, P.kind, P.wall_of, free)
     model = _SurfaceModel(physics, pairs, P, rho_star, free, kernel, h_ratio, P.capacity if rows is None else rows)
     source = (physics.rho0 - rho_star) / (physics.rho0 * dt**2)  # eq. (14)
     if physics.source != "density":
@@ -452,14 +486,21 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
         if physics.source == "mixed":
             source = div_star / dt + physics.alpha * source
         else:  # continuity: a share of rho_c's error, the divergence of u*, alpha times the compression of rho*
-            source = (DENSITY_CORRECTION * (physics.rho0 - P.rho) + P.rho * dt * div_star
-                      + physics.alpha * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
+            source = (physics.gamma(dt) * (physics.rho0 - P.rho) + P.rho * dt * div_star
+                      + physics.alpha_at(dt) * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
     refresh = None if cache is None else cache.age >= physics.coarse_every
-    system, b, _ = assemble_ppe(pairs, rho_star, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, source,
+    lap_rho = rho_star
+    if physics.wall == "hydrostatic":
+        lap_rho = jnp.full_like(rho_star, physics.rho0)
+    system, b, _ = assemble_ppe(pairs, lap_rho, P.mass, P.kind, P.wall_of, physics.rho0, physics.beta, source,
                                 boxes=physics.coarse, pos=r_star, coarse_inv=None if cache is None else cache.inv,
-                                refresh=refresh, free=free, extrapolation=model.extrapolation, fold=model.kappa)
+                                refresh=refresh, free=free, extrapolation=model.extrapolation, fold=model.kappa,
+                                keep=keep)
     if physics.wall == "neumann":
         system, b = neumann_walls(system, b, pairs, P.kind, r_star, physics.rho0, physics.g)
+    elif physics.wall == "hydrostatic":
+        system = complete_supports(system, pairs, DELTA * physics.dr)
+        system, b = hydrostatic_walls(system, b, pairs, P.kind, r_star, physics.rho0, physics.g)
     return model, system, b, refresh
 
 
@@ -485,9 +526,43 @@ def neumann_walls(system, b, pairs, kind, pos, rho0: float, g: float):
     rows = system.fold(per * rho0 * g)  # (cols are carriers: their own owners)
     waterline = jnp.any(pairs.valid & gather((kind == WALL) & ~system.active, pairs.idx), axis=1)
     b = jnp.where(system.active & (kind == WALL) & ~waterline, rows, b)
-    c = jnp.where((kind == DUMMY) & gather(system.active, system.owner), rho0 * g * (y_own - y), 0.0)
+    return hydrostatic_dummies(system, b, kind, y, rho0, g)
+
+
+def hydrostatic_dummies(system, b, kind, y, rho0: float, g: float):
+    """``(system, b)`` with each wet dummy's pressure its wall particle's plus ``rho0 g (y_w - y_d)``: the affine part
+    ``c`` of ``p = P u + c`` (``PoissonSystem.offset``), with ``-P^T L c`` added to ``b``."""
+    c = jnp.where((kind == DUMMY) & gather(system.active, system.owner), rho0 * g * (gather(y, system.owner) - y), 0.0)
     system = eqx.tree_at(lambda q: q.offset, system, c, is_leaf=lambda x: x is None)
     return system, b + system.offset_rhs(c)
+
+
+def _hydrostatic_supports(pairs, kind, wall_of, free):
+    """``(free, keep)`` of ``Physics.wall = "hydrostatic"``: a wall particle without a fluid neighbour is dry (on the
+    free surface), and no pair joins a wet boundary particle to a dry one (``keep`` ``(n, k)``), whose ``p = 0``
+    would pull the wet one below the hydrostatic value."""
+    boundary = (kind == WALL) | (kind == DUMMY)
+    fluid_nb = jnp.any(pairs.valid & gather(kind == FLUID, pairs.idx), axis=1)
+    free = free | ((kind == WALL) & ~fluid_nb)
+    dry = boundary & gather(free, wall_of)
+    wet = boundary & ~dry
+    keep = ~((wet[:, None] & gather(dry, pairs.idx)) | (dry[:, None] & gather(wet, pairs.idx)))
+    return free, keep
+
+
+def hydrostatic_walls(system, b, pairs, kind, pos, rho0: float, g: float):
+    """The PPE ``(system, b)`` of ``Physics.wall = "hydrostatic"``: the pairs between two boundary particles act on the
+    pressure minus its hydrostatic part, ``sum_j a_ij ((p_i - p_h,i) - (p_j - p_h,j))`` with
+    ``p_h,i - p_h,j = rho0 g (y_j - y_i)``, so ``b_i += sum_(bb pairs) a_ij rho0 g (y_j - y_i)`` (folded onto the
+    wall rows); a dummy's pressure is its wall particle's plus ``rho0 g (y_w - y_d)`` (``PoissonSystem.offset``).
+    With both, ``A p_h = b`` holds at rest on the wall rows as on the fluid's: the wall and dummy columns no longer
+    conduct the hydrostatic flux along the wall."""
+    y = pos[:, 1]
+    boundary = (kind == WALL) | (kind == DUMMY)
+    bb = pairs.valid & boundary[:, None] & gather(boundary, pairs.idx)
+    per = jnp.sum(jnp.where(bb, system.a * (gather(y, pairs.idx) - y[:, None]), 0.0), axis=1) * rho0 * g
+    b = b + jnp.where(system.active, system.fold(per), 0.0)
+    return hydrostatic_dummies(system, b, kind, y, rho0, g)
 
 
 def _stop_at_walls(walls, half, fluid, pos_old, pos, vel):

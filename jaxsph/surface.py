@@ -93,6 +93,8 @@ class SurfaceRows(eqx.Module):
         cols: ``(S, d)`` the neighbour in each kept slot (``n`` for an empty one).
         e: ``(S, d)`` the weights (zero on empty slots and on rows without donors, which keep p = 0).
         z: ``(S,)`` the tapered kernel weight of the ``weigh`` particles below each row's particle.
+        normal: ``(S, 2)`` each row's outward surface normal ``n_s``.
+        depth: ``(S, d)`` each kept donor's distance below the surface along ``n_s``, ``d_j`` [m].
         overflow: more surface particles than rows (``S``); the rows beyond it are missing.
         donor_overflow: a row with more donors than ``d`` slots (those in its last slots are missing).
         n: the number of particles (static).
@@ -103,6 +105,8 @@ class SurfaceRows(eqx.Module):
     cols: Int[Array, "S d"]
     e: Float[Array, "S d"]
     z: Float[Array, " S"]
+    normal: Float[Array, "S 2"]
+    depth: Float[Array, "S d"]
     overflow: Bool[Array, ""]
     donor_overflow: Bool[Array, ""]
     n: int = eqx.field(static=True)
@@ -174,7 +178,9 @@ def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, 
     filled = jnp.arange(width) < count[:, None]
     e_kept = jnp.where(filled, jnp.take_along_axis(e, slots, axis=1), 0.0)
     cols = jnp.where(filled, jnp.take_along_axis(cols, slots, axis=1), n)
-    return SurfaceRows(rows, slots, cols, e_kept, z, jnp.sum(surface) > capacity, jnp.any(count > width), n)
+    depth = jnp.where(filled, jnp.take_along_axis(d, slots, axis=1), delta)
+    return SurfaceRows(rows, slots, cols, e_kept, z, normal, depth, jnp.sum(surface) > capacity,
+                       jnp.any(count > width), n)
 
 
 def donor_slots(k: int) -> int:

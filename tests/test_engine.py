@@ -33,6 +33,31 @@ def test_scene_physics_are_defaults_the_caller_overrides():
         hydrostatic(dr=0.02, physics=("source", "density"))
 
 
+def test_hydrostatic_walls_bring_their_flag_and_relaxation_time():
+    """``physics_for(scene, wall="hydrostatic")`` takes the position flag and relaxes both density terms over
+    ``DENSITY_TIME h / U`` (``gamma = alpha = dt / density_time``, capped at 1); an explicit ``relaxation`` keeps the
+    per-step terms. A combination the option was not built for is a ``ValueError`` naming the parameter: eq. (17)'s
+    flag, the paper's surface, ``density_time`` with a ``relaxation`` or another source, one that is not positive."""
+    from jaxsph.step import DENSITY_CORRECTION, DENSITY_TIME, Physics
+
+    tank = hydrostatic(dr=0.02)
+    ph = physics_for(tank, wall="hydrostatic")
+    tau = DENSITY_TIME * tank.h_ratio * tank.dr / tank.velocity_scale
+    assert (ph.flag, ph.relaxation) == ("position", None) and ph.density_time == pytest.approx(tau, rel=1e-12)
+    assert ph.gamma(0.1 * tau) == pytest.approx(0.1) == ph.alpha_at(0.1 * tau) and ph.gamma(2 * tau) == 1.0
+    ph = physics_for(tank, wall="hydrostatic", relaxation=0.2)
+    assert ph.density_time is None and (ph.gamma(1e-3), ph.alpha_at(1e-3)) == (DENSITY_CORRECTION, 0.2)
+    assert physics_for(tank).density_time is None
+    k = physics_for(tank).kernel
+    for kw, name in (({"wall": "hydrostatic", "flag": "density"}, "wall"),
+                     ({"wall": "hydrostatic", "flag": "position", "surface": "paper"}, "wall"),
+                     ({"density_time": 0.01, "relaxation": 0.3}, "density_time"),
+                     ({"density_time": 0.01, "source": "density"}, "density_time"),
+                     ({"density_time": 0.0}, "density_time"), ({"density_time": -1.0}, "density_time")):
+        with pytest.raises(ValueError, match=name):
+            Physics(k, 0.02, **kw)
+
+
 @pytest.mark.parametrize("dr", [0.003, 0.008])
 def test_the_lattice_fills_the_column_and_the_tank(dr):
     """Case 1 at spacings that do not divide its 0.146 x 0.292 m column or its 0.584 m tank: the fluid lattice's

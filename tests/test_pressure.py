@@ -387,3 +387,75 @@ def test_neumann_walls_hold_still_water_with_hydrostatic_dummies():
     P0 = scene.particles()
     fl = np.asarray(P0.kind) == FLUID
     assert np.linalg.norm(pos[fl] - np.asarray(P0.pos)[fl], axis=1).max() < 0.05 * scene.dr
+
+
+def _rest_system(wall):
+    """The PPE of the still tank's first step from rest (0.2 x 0.4 m at dr = 0.01, C = 0.35, the position flag, no
+    density terms in the source): ``(scene, P, r*, system, b)``."""
+    from jaxsph import hydrostatic
+    from jaxsph.simulate import physics_for
+    from jaxsph.step import Params, kernel_and_h, pressure_system, search
+
+    scene = hydrostatic()
+    no_density_terms = {"relaxation": 0.0} if wall == "source" else {"density_time": 1e6}
+    physics = physics_for(scene, wall=wall, flag="position", **no_density_terms)
+    params, P = Params(), scene.particles()
+    dt = 0.35 * scene.h_ratio * scene.dr / scene.velocity_scale
+    kernel, h, radius = kernel_and_h(physics, params)
+    fl = (P.kind == FLUID)[:, None]
+    u = jnp.where(fl, P.vel + jnp.array([0.0, -9.81]) * dt, P.vel)
+    pos = jnp.where(fl, P.pos + u * dt, P.pos)
+    pairs = make_pairs(pos, search(pos, P.mask, radius, scene.grid(), params), kernel, h)
+    _, system, b, _ = pressure_system(physics, pairs, P, pos, u, density(pairs, P.mass), dt, kernel, params.h_ratio)
+    return scene, P, pos, system, b
+
+
+@pytest.mark.parametrize("wall", ["source", "hydrostatic"])
+def test_hydrostatic_walls_make_rest_a_solution_of_the_ppe(wall):
+    """``Physics.wall = "hydrostatic"`` (``step.hydrostatic_walls``, ``pressure.complete_supports``) on the still tank's
+    first step (no density terms): ``A`` stays symmetric positive definite; ``b - A p_h`` (``p_h = rho0 g (H - y)``)
+    summed over the side walls' rows is under 0.3 rho g dr and over the two bottom corners' rows under 0.5 (the wall
+    columns carry no hydrostatic flux); the first solve is within 4 % of ``p_h`` in the lower half of the water.
+    Measured: side walls -0.002, corners -0.22, 0.970. The source walls: +2.96, -6.02, 0.753, so the test fails for
+    them."""
+    from jaxsph.particles import WALL
+
+    scene, P, pos, system, b = _rest_system(wall)
+    n = P.capacity
+    A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T
+    active = np.asarray(system.active)
+    assert np.abs(A - A.T).max() <= 1e-12 * np.abs(A).max()
+    Auu = A[np.ix_(active, active)]
+    assert np.linalg.eigvalsh(0.5 * (Auu + Auu.T)).min() > 0
+    H, rgd = scene.column[1], 1000.0 * 9.81 * scene.dr
+    x, y, kind = np.asarray(pos[:, 0]), np.asarray(pos[:, 1]), np.asarray(P.kind)
+    ph = 1000.0 * 9.81 * (H - y)
+    res = np.asarray(b) - A @ np.where(active, ph, 0.0)
+    side = active & (kind == WALL) & (y > 0)
+    corner = active & (kind == WALL) & (y < 0) & ((x < 0) | (x > scene.length))
+    p, info = solve_ppe(system, b, jnp.zeros_like(b), 1e-8, 5000)
+    lower = (kind == FLUID) & (y < 0.5 * H)
+    ratio = float(np.median(np.asarray(p)[lower] / ph[lower]))
+    ok = abs(res[side].sum()) < 0.3 * rgd and abs(res[corner].sum()) < 0.5 * rgd and abs(ratio - 1.0) < 0.04
+    assert ok == (wall == "hydrostatic"), (res[side].sum() / rgd, res[corner].sum() / rgd, ratio)
+
+
+def test_completed_supports_give_a_linear_field_a_zero_laplacian_below_the_surface():
+    """``pressure.complete_supports`` on the still tank's first PPE (``wall="hydrostatic"``): ``A p_h`` for the
+    hydrostatic field ``p_h = rho0 g (H - y)``, which the surface rows extrapolate to 0 half a spacing above the
+    surface particles, vanishes on the rows below the surface (away from the walls) as it does inside the water: RMS
+    under 0.01 of ``sum_j a_ij rho g dr`` (measured 1.7e-4; without the completion ``E`` 0.091, the flux of the
+    neighbours the surface cuts off; 4.5e-15 at mid-depth either way)."""
+    scene, P, pos, system, b = _rest_system("hydrostatic")
+    H, dr = scene.column[1], scene.dr
+    x, y, kind = np.asarray(pos[:, 0]), np.asarray(pos[:, 1]), np.asarray(P.kind)
+    active = np.asarray(system.active)
+    top = active & (kind == FLUID) & (y > H - 3.5 * dr) & (x > 4 * dr) & (x < scene.length - 4 * dr)
+    ph = jnp.where(system.active, 1000.0 * 9.81 * (H - pos[:, 1]), 0.0)
+    scale = np.asarray(system.a_sum)[top].mean() * 1000.0 * 9.81 * dr
+    rms = {}
+    for name, s in (("completed", system), ("cut off", eqx.tree_at(lambda q: q.extra, system, None))):
+        v = np.asarray(s.matvec(ph))
+        rms[name] = float(np.sqrt(np.mean(v[top] ** 2)) / scale)
+    assert top.sum() >= 20 and np.all(np.asarray(system.extra) >= 0)
+    assert rms["completed"] < 0.01 < rms["cut off"], rms

@@ -149,3 +149,23 @@ def test_neumann_walls_give_a_wall_pressure_independent_of_the_time_step():
         means.append(float(p[(t >= 0.2) & (t <= 0.4)].mean()))
     assert abs(means[0] - means[1]) < 0.1, means
     assert 0.6 < means[0] < 1.2, means
+
+
+def test_hydrostatic_walls_give_a_smooth_wall_pressure_that_converges_in_time():
+    """Buchner's tank at H/dr = 20 (dr = 0.03) to 1.5 s with ``wall="hydrostatic"`` (the position flag, the density
+    terms relaxed over ``step.DENSITY_TIME``): P1's raw series has a noise (``diagnostics.pressure_errors``) under
+    0.2 rho g H at CFL 0.35, and its mean over T = 3-5 at CFL 0.35 and 0.15 agrees within 0.1 rho g H. Measured:
+    noise 0.141, means 0.598 and 0.560. The defaults give noise 0.356 and means 0.718 and 2.63, so both bounds fail
+    for them; the hydrostatic walls with the defaults' per-step density terms (``relaxation=0.3``, no
+    ``density_time``) give noise 0.212 (means 0.609 / 0.615), and fail the first."""
+    scene = buchner(dr=0.03)
+    H = scene.column[1]
+    out = {}
+    for cfl in (0.35, 0.15):
+        r = simulate(scene, t_end=1.5, cfl=cfl, progress=False, snapshot_times=[], wall="hydrostatic")
+        t, p = np.asarray(r.probes[0]["t"]), np.asarray(r.probes[0]["p"])
+        T = t * np.sqrt(9.81 / H)
+        out[cfl] = (float((p / (RHO_G * H))[(T >= 3) & (T <= 5)].mean()),
+                    pressure_errors(DATASETS["buchner2002_p1"], t, p, scene.column)["noise"])
+    assert out[0.35][1] < 0.2, out
+    assert abs(out[0.35][0] - out[0.15][0]) < 0.1, out
