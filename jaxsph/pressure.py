@@ -157,7 +157,7 @@ def complete_supports(system: PoissonSystem, pairs: Pairs, delta: float) -> Pois
     ext = system.ext
     m = jnp.sum(system.a[..., None] * -pairs.rij, axis=1)  # (n, 2)
     w = ext.scatter(ext.e)
-    row = ext.per_particle(jnp.ones(ext.rows.shape, bool), False)
+    row = ext.marked
     normal = jnp.stack([jnp.where(row, ext.per_particle(ext.normal[:, i]), ext.scatter(ext.e * ext.normal[:, i:i + 1]))
                         for i in range(2)], axis=1)
     size = jnp.linalg.norm(normal, axis=1, keepdims=True)

@@ -519,8 +519,7 @@ def neumann_walls(system, b, pairs, kind, pos, rho0: float, g: float):
     """
     y = pos[:, 1]
     y_own = gather(y, system.owner)
-    carries = system.active if system.ext is None else system.active | system.ext.per_particle(
-        jnp.ones(system.ext.rows.shape, bool), False)
+    carries = system.active if system.ext is None else system.active | system.ext.marked
     other = (system.cols != system.owner[:, None]) & gather(carries, system.cols)
     per = jnp.sum(jnp.where(other, system.a * (gather(y, system.cols) - y_own[:, None]), 0.0), axis=1)
     rows = system.fold(per * rho0 * g)  # (cols are carriers: their own owners)
@@ -544,8 +543,8 @@ def _hydrostatic_supports(pairs, kind, wall_of, free):
     boundary = (kind == WALL) | (kind == DUMMY)
     fluid_nb = jnp.any(pairs.valid & gather(kind == FLUID, pairs.idx), axis=1)
     free = free | ((kind == WALL) & ~fluid_nb)
-    dry = boundary & gather(free, wall_of)
-    wet = boundary & ~dry
+    wet = boundary & gather(*unknowns(kind, wall_of, free))
+    dry = boundary & ~wet
     keep = ~((wet[:, None] & gather(dry, pairs.idx)) | (dry[:, None] & gather(wet, pairs.idx)))
     return free, keep
 

@@ -128,6 +128,11 @@ class SurfaceRows(eqx.Module):
         not summed into a spare entry: on XLA:CPU the many writes to one spare entry cost 4x the product."""
         return jnp.zeros((self.n,), v.dtype).at[self.cols.ravel()].add(v.ravel(), mode="drop")
 
+    @property
+    def marked(self) -> Bool[Array, " n"]:
+        """``(n,)`` True for the particles that have a row."""
+        return self.per_particle(jnp.ones(self.rows.shape, bool), False)
+
     def per_particle(self, v: Float[Array, " S"], fill=0.0) -> Float[Array, " n"]:
         """``(n,)`` the row values ``v`` at their particles, ``fill`` elsewhere."""
         return jnp.full((self.n,), fill, v.dtype).at[self.rows].set(v, mode="drop")
