@@ -34,13 +34,15 @@ from jaxsph.diagnostics import DATASETS, load_csv, pressure_errors, running_mean
 from jaxsph.particles import FLUID  # noqa: E402
 from jaxsph.probes import probe_pressure  # noqa: E402
 from jaxsph.scenes import BUCHNER_H, buchner, hydrostatic  # noqa: E402
-from jaxsph.models import PAPER_METHOD  # noqa: E402
+from jaxsph.models import PAPER_METHOD, PAPER_SOURCE_AND_SURFACE  # noqa: E402
 from jaxsph.simulate import SimulationError, simulate  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "results")
-#: the package's defaults, the paper's method, and the continuity-density PPE source (``--ppe-source continuity``)
-MODELS = {"default": {}, "paper": PAPER_METHOD, "continuity": {"source": "continuity", "relaxation": 0.3}}
+#: the package's defaults, the same with the paper's wall rows (``--wall-pressure source``), the paper's method, and
+#: its source and surface without tension
+MODELS = {"default": {}, "wall-rows": {"wall": "source"}, "paper": PAPER_METHOD,
+          "paper-no-tension": PAPER_SOURCE_AND_SURFACE}
 SIMULATE = importlib.import_module("jaxsph.simulate")  # the module (``jaxsph.simulate`` is also the function)
 DATA = DATASETS["buchner2002_p1"]
 
@@ -171,7 +173,13 @@ def main(argv=None):
             runs.append(impact(n, m))
             print(f"H/dr = {n}, {m}: RMSE {runs[-1]['rmse']:.3f}, peak {runs[-1]['peak_P']:.2f}, "
                   f"{runs[-1]['runtime_s']:.0f} s", flush=True)
-    with open(os.path.join(OUT, "impact.json"), "w") as f:
+    path = os.path.join(OUT, "impact.json")
+    if os.path.exists(path):  # the runs of other spacings and models keep their records
+        with open(path) as f:
+            done = {(r["model"], r["interpolation"], r["h_over_dr"]) for r in runs}
+            runs += [r for r in json.load(f)["runs"] if (r["model"], r["interpolation"], r["h_over_dr"]) not in done]
+        runs.sort(key=lambda r: (r["interpolation"] != "fluid", list(MODELS).index(r["model"]), r["h_over_dr"]))
+    with open(path, "w") as f:
         json.dump({"at_rest": rest, "runs": runs}, f, indent=1)
     lines = ["# Wall pressure: probe interpolation and the Buchner (2002) impact", "",
              "Written by `python experiments/impact.py`.", "", "## The probe at rest", "",

@@ -1,6 +1,6 @@
 """The wall pressure's time-step dependence and noise, with each wall model (``step.Physics.wall``).
 
-    python experiments/wall_pressure.py [--walls source neumann] [--cfl 0.35 0.25 0.15 0.1]
+    python experiments/wall_pressure.py [--walls hydrostatic source neumann] [--cfl 0.35 0.25 0.15 0.1]
 
 For each wall model and Courant number:
 
@@ -89,7 +89,7 @@ def figure(rows: list[dict]) -> None:
         for r in rows:
             if r["case"] == case and abs(r["cfl"] - 0.35) < 1e-9:
                 ax.plot(r["t"], [np.nan if v is None else v for v in r["roughness_series"]], lw=0.9,
-                        label=f"walls: {r['wall']}" + (" (default)" if r["wall"] == "source" else ""))
+                        label=f"walls: {r['wall']}" + (" (default)" if r["wall"] == "hydrostatic" else ""))
         ax.set_title({"buchner": "buchner, dr = 0.015 m", "case1": "case 1, dr = 0.004 m"}[case], fontsize=9)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("pressure roughness [rho0 g H]")
@@ -102,7 +102,7 @@ def figure(rows: list[dict]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--walls", nargs="+", default=["source", "neumann"])
+    ap.add_argument("--walls", nargs="+", default=["hydrostatic", "source", "neumann"])
     ap.add_argument("--cfl", nargs="+", type=float, default=[0.35, 0.25, 0.15, 0.1])
     ap.add_argument("--cases", nargs="+", default=list(CASES))
     args = ap.parse_args()

@@ -13,7 +13,7 @@ import tempfile
 
 from .config import PARAM_KEYS
 from .models import PPE_SOURCES, SURFACE_FLAGS, SURFACES, WALLS, describe
-from .simulate import CFL_DEFAULT, CFL_RANGE
+from .simulate import CFL_DEFAULT, CFL_RANGE, CFL_RANGE_WALL_ROWS
 
 #: the model flags that name a table of ``Physics`` options (``models``), by destination
 MODEL_FLAGS = (("ppe_source", PPE_SOURCES), ("surface", SURFACES), ("surface_flag", SURFACE_FLAGS),
@@ -70,13 +70,16 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--cfl", type=float, default=None,
                    help="Courant number of the time-step rule (allowed, default: "
                         + "; ".join(f"{lo}-{hi}, {CFL_DEFAULT[s]} with the {'paper' if s == 'density' else s} source"
-                                    for s, (lo, hi) in CFL_RANGE.items()) + ")")
+                                    for s, (lo, hi) in CFL_RANGE.items())
+                        + f"; {CFL_RANGE_WALL_ROWS[0]}-{CFL_RANGE_WALL_ROWS[1]} with the continuity source and "
+                          "--wall-pressure source or neumann)")
     r.add_argument("--ppe-source", choices=tuple(PPE_SOURCES), default=None,
                    help="PPE right-hand side: paper (eq. (14) on the summation density); mixed (velocity "
                         "divergence + 0.05 of the density source); divergence-free (the velocity divergence "
-                        "alone: the smoothest wall pressure, but water at rest creeps); continuity (eq. (14) on the "
-                        "density integrated by continuity, plus 0.3 of the summation density's compression). "
-                        "Default: continuity")
+                        "alone: water at rest creeps); continuity (eq. (14) on the density integrated by continuity, "
+                        "plus the summation density's compression, both relaxed over 0.05 sqrt(H/g) with the hydrostatic "
+                        "walls, 0.5 and 0.3 per step with the others). paper, mixed and divergence-free come with "
+                        "--wall-pressure source. Default: continuity")
     r.add_argument("--surface", choices=tuple(SURFACES), default=None,
                    help="free surface: paper (p = 0 on the surface particles, eq. 17); extrapolated (the surface "
                         "particles' pressure extrapolated to zero half a spacing outside them, so that water at "
@@ -84,15 +87,15 @@ def _parser() -> argparse.ArgumentParser:
                         "extrapolated")
     r.add_argument("--surface-flag", choices=tuple(SURFACE_FLAGS), default=None,
                    help="which particles are on the free surface: density (eq. (17), rho* < 0.98 rho0); position "
-                        "(the divergence of the position below 1.5: a cut-off kernel support, not sparse water; "
-                        "with --ppe-source divergence-free or --wall-pressure hydrostatic). Default: density")
+                        "(the divergence of the position below 1.5: a cut-off kernel support, not sparse water). "
+                        "Default: position with the hydrostatic walls, density with the others")
     r.add_argument("--wall-pressure", choices=tuple(WALLS), default=None,
-                   help="wall particles' pressure: source (a PPE row with the PPE's source, like the fluid's); "
-                        "neumann (the Neumann condition grad p = rho g on the wall rows, dummies hydrostatic "
-                        "below their wall: a wall-pressure mean that does not move with the time step); "
-                        "hydrostatic (a PPE that still water solves exactly, the density terms relaxed over a "
-                        "time instead of per step; with --surface-flag position: a smoother wall pressure, "
-                        "docs/decisions.md). Default: source")
+                   help="wall particles' pressure: hydrostatic (a PPE that still water solves exactly, the "
+                        "density terms relaxed over a time instead of per step: a smooth wall pressure that "
+                        "converges with the time step; the continuity source only); source (a PPE row with the "
+                        "PPE's source, like the fluid's: the paper's); neumann (the Neumann condition "
+                        "grad p = rho g on the wall rows, dummies hydrostatic below their wall; docs/decisions.md). "
+                        "Default: hydrostatic")
     r.add_argument("--tension", dest="tension", action="store_true", default=None,
                    help="keep the PPE's negative pressures (the paper's method; they can pull particles "
                         "together and kick them apart at fine spacings). Default: negative pressures are set "

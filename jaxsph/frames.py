@@ -29,9 +29,9 @@ def frame_times(t_end: float, n_frames: int, every: int) -> list[float]:
 
 
 def surface_flags(result) -> list[np.ndarray]:
-    """``(m,)`` free-surface flags of every snapshot of ``result``: eq. (17), ``rho < beta rho0`` with the
-    scene's ``beta`` and ``rho0``, on the summation density at the snapshot's positions, for fluid and wall
-    particles."""
+    """``(m,)`` free-surface flags of every snapshot of ``result``: the run's flag (``surface.free_surface`` with its
+    ``Physics``: the position divergence or eq. (17), the water line's wall particles wet) at the snapshot's
+    positions, for fluid and wall particles."""
     import jax
     import jax.numpy as jnp
 
@@ -39,18 +39,18 @@ def surface_flags(result) -> list[np.ndarray]:
     from .neighbours import build_neighbours
     from .operators import density, make_pairs
     from .simulate import physics_for
+    from .surface import free_surface
 
     scene, grid = result.scene, result.grid
-    physics = physics_for(scene, coarse=None)
-    beta, rho0 = physics.beta, physics.rho0
+    physics = result.physics or physics_for(scene, coarse=None)
     kernel, h = Kernel(scene.kernel), result.params["h_ratio"] * scene.dr
     mass = np.asarray(result.state.particles.mass)
 
     @jax.jit
     def flags(pos, kind):
-        nb = build_neighbours(pos, kind != PAD, kernel.support * h, grid)
-        rho = density(make_pairs(pos, nb, kernel, h), mass)
-        return ((kind == FLUID) | (kind == WALL)) & (rho < beta * rho0)
+        pairs = make_pairs(pos, build_neighbours(pos, kind != PAD, kernel.support * h, grid), kernel, h)
+        return free_surface(pairs, pos, density(pairs, mass), kind, physics.rho0, physics.beta, scene.dr,
+                            physics.surface, physics.flag)
 
     return [np.asarray(flags(jnp.asarray(sn["pos"]), jnp.asarray(sn["kind"]))) for sn in result.snapshots]
 

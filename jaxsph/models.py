@@ -1,8 +1,9 @@
 """Named models: the ``step.Physics`` options behind each name that the command line, the scenes and the
 studies use, and the naming of a ``Physics`` by them.
 
-- The defaults (``step.Physics()``), every scene's model: the continuity source (relaxation 0.3) with the
-  extrapolated free surface (module ``surface``), negative pressures set to 0.
+- The defaults (``step.Physics()``), every scene's model: the continuity source with the extrapolated free
+  surface (module ``surface``), the hydrostatic walls (``step.hydrostatic_walls``) with the position flag, the
+  density terms relaxed over ``step.DENSITY_TIME`` sqrt(H / g), negative pressures set to 0.
 - ``PAPER_METHOD``: the method of the paper (the summation-density source of eq. 14, p = 0 on the surface
   particles, the pressure keeps its tension), solved to CG tolerance ``PAPER_TOL``; ``reproduce`` runs it.
 - ``PAPER_SOURCE_AND_SURFACE``: the paper's source and free surface without its tension (CG tolerance
@@ -20,17 +21,18 @@ __all__ = ["PAPER_TOL", "PAPER_METHOD", "PAPER_SOURCE_AND_SURFACE", "PPE_SOURCES
 #: the CG tolerance of the paper's method and of its source and surface: the one their comparisons with the defaults
 #: were measured at (their summation-density source is stiff at small steps; ``step.TOL`` is checked for the defaults)
 PAPER_TOL = 1e-5
-PAPER_METHOD = {"tension": True, "source": "density", "surface": "paper", "tol": PAPER_TOL}
-#: ``--ppe-source`` name -> the ``Physics`` options it sets
+PAPER_METHOD = {"tension": True, "source": "density", "surface": "paper", "wall": "source", "tol": PAPER_TOL}
+#: ``--ppe-source`` name -> the ``Physics`` options it sets (the hydrostatic walls need the continuity source:
+#: the others come with the wall rows of the paper)
 PPE_SOURCES = {
-    "paper": {"source": "density"},
-    "mixed": {"source": "mixed", "relaxation": 0.05},
-    "divergence-free": {"source": "mixed", "relaxation": 0.0},
-    "continuity": {"source": "continuity", "relaxation": 0.3},
+    "paper": {"source": "density", "wall": "source"},
+    "mixed": {"source": "mixed", "relaxation": 0.05, "wall": "source"},
+    "divergence-free": {"source": "mixed", "relaxation": 0.0, "wall": "source"},
+    "continuity": {"source": "continuity"},
 }
-#: ``--surface`` name -> the ``Physics`` options it sets
+#: ``--surface`` name -> the ``Physics`` options it sets (the paper's surface with the paper's wall rows)
 SURFACES = {
-    "paper": {"surface": "paper"},
+    "paper": {"surface": "paper", "wall": "source"},
     "extrapolated": {"surface": "extrapolated"},
 }
 #: ``--surface-flag`` name -> the ``Physics`` options it sets (``step.Physics.flag``)

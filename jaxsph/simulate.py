@@ -32,7 +32,7 @@ from .scenes import Scene, check_parameters
 from .step import DENSITY_TIME, Params, Physics, State, kernel_and_h, make_step, n_substeps, time_step, with_coarse
 
 __all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "physics_for", "setup", "output_interval",
-           "CFL_MAX", "CFL_RANGE", "SERIES", "CFL_DEFAULT", "default_cfl"]
+           "CFL_MAX", "CFL_RANGE", "CFL_RANGE_WALL_ROWS", "cfl_range", "SERIES", "CFL_DEFAULT", "default_cfl"]
 
 #: the Courant number of the time-step rule when none is given (``simulate``, ``--cfl``), for each PPE source
 #: (``Physics.source``): the continuity source is stable and as accurate up to 0.35 (its fronts, energy and
@@ -40,11 +40,22 @@ __all__ = ["rollout", "simulate", "Result", "SimulationError", "Interrupted", "p
 #: start-up transient and density error grow with dt
 CFL_DEFAULT = {"density": 0.2, "mixed": 0.2, "continuity": 0.35}
 #: the Courant numbers ``simulate`` accepts for each PPE source (``Physics.source``; see
-#: ``step.time_step``), ``(low, high)``: below ``low`` the source gains energy (the paper's free-surface
-#: artefact grows like 1/dt^2), up to ``high`` the dam breaks are stable without tension (the stability
-#: suite; measurements: docs/decisions.md)
-CFL_RANGE = {"density": (0.15, 0.5), "mixed": (0.15, 0.35), "continuity": (0.1, 0.35)}
+#: ``step.time_step``) with its default walls, ``(low, high)``: below ``low`` the source gains energy (the paper's
+#: free-surface artefact grows like 1/dt^2), up to ``high`` the dam breaks are stable without tension (the
+#: stability suite; measurements: docs/decisions.md)
+CFL_RANGE = {"density": (0.15, 0.5), "mixed": (0.15, 0.35), "continuity": (0.05, 0.35)}
+#: the continuity source's range with the wall rows of the paper (``Physics.wall`` ``"source"``, ``"neumann"``):
+#: its per-step density terms gain energy below 0.1
+CFL_RANGE_WALL_ROWS = (0.1, 0.35)
 CFL_MAX = max(hi for _, hi in CFL_RANGE.values())
+
+
+def cfl_range(physics: Physics) -> tuple[float, float]:
+    """The Courant numbers ``simulate`` accepts for a ``Physics``: ``CFL_RANGE`` of its source, or
+    ``CFL_RANGE_WALL_ROWS`` for the continuity source without the hydrostatic walls."""
+    if physics.source == "continuity" and physics.wall != "hydrostatic":
+        return CFL_RANGE_WALL_ROWS
+    return CFL_RANGE[physics.source]
 
 
 class SimulationError(RuntimeError):
@@ -113,9 +124,9 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
     ``coarse``: side of the PPE's coarse-correction boxes in spacings (``pressure.Aggregates``, laid
     over the tank up to its wall height; enlarged so that there are at most ``COARSE_MAX_BOXES``);
     ``None``: Jacobi preconditioning only. The coarse matrix is recomputed every ``COARSE_EVERY`` steps
-    (``coarse_every=...`` to change it). With ``wall="hydrostatic"`` the flag is ``"position"`` and, without a
-    ``relaxation``, the density terms relax over ``density_time = DENSITY_TIME h / U`` (``U`` the scene's velocity
-    scale), unless they are given.
+    (``coarse_every=...`` to change it). With the hydrostatic walls (the default) and the continuity source without a
+    ``relaxation``, the density terms relax over ``density_time = DENSITY_TIME sqrt(H / g)`` (``H`` the water
+    column's height) unless it is given.
     """
     defaults = dict(scene.physics)
     if "source" in kw:  # the caller's source comes with its own relaxation (or none)
@@ -134,10 +145,9 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
     if boxes is not None:
         kw.setdefault("coarse_every", COARSE_EVERY)
     kw.setdefault("walls", (-0.5 * scene.dr, scene.length + 0.5 * scene.dr, -0.5 * scene.dr, scene.wall_top))
-    if kw.get("wall") == "hydrostatic":
-        kw.setdefault("flag", "position")
-        if kw.get("relaxation") is None:
-            kw.setdefault("density_time", DENSITY_TIME * scene.h_ratio * scene.dr / scene.velocity_scale)
+    if kw.get("wall", "hydrostatic") == "hydrostatic" and kw.get("source", "continuity") == "continuity" \
+            and kw.get("relaxation") is None:
+        kw.setdefault("density_time", DENSITY_TIME * math.sqrt(scene.column[1] / 9.81))
     return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
                    moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
 
@@ -232,6 +242,7 @@ class Result:
     fluid_mass: np.ndarray | None = None  # fluid mass per frame [kg/m]
     guarded: bool = False  # the wall guard was on (``step.Physics.walls``)
     probes: list = dataclasses.field(default_factory=list)  # [{"x", "y", "t": [...], "p": [...]}] (SI, every step)
+    physics: Physics | None = None  # the run's static model (``step.Physics``)
 
     @property
     def n_steps(self) -> int:
@@ -470,9 +481,10 @@ def _check_request(scene, params, t_end, dt_out, cfl, check_cfl, probes, dtype, 
     physics = physics_for(scene, **physics_kw)  # the scene's options, then the caller's (no compilation)
     source = physics.source
     cfl = CFL_DEFAULT[source] if cfl is None else cfl
-    lo, hi = CFL_RANGE[source] if check_cfl else (1e-3, 1.0)
+    lo, hi = cfl_range(physics) if check_cfl else (1e-3, 1.0)
     if isinstance(cfl, bool) or not (isinstance(cfl, (int, float)) and lo <= cfl <= hi):
         raise ValueError(f"cfl: {cfl!r} outside the allowed range [{lo}, {hi}] for the PPE source {source!r} "
+                         f"with wall={physics.wall!r} "
                          f"(the stability suite: below {lo} the source gains energy; the default is {CFL_DEFAULT[source]})")
     dt_out = output_interval(t_end, dt_out)
     if isinstance(dt_out, bool) or not (isinstance(dt_out, (int, float)) and 0 < dt_out <= t_end):
@@ -635,4 +647,5 @@ def _result(scene, plan: _Plan, run: _Run) -> Result:
                   arr[:, 0], arr[:, 1], arr[:, 2], steps, run.snapshots, run.compile_s, run.runtime, run.grid,
                   run.notes, run.state, completed=run.error is None and run.interrupted is None, kinetic=arr[:, 3],
                   potential=arr[:, 4], fluid_count=arr[:, 5].astype(int), fluid_mass=arr[:, 6],
-                  guarded=plan.physics.walls is not None, probes=_probe_series(plan.points, run.probe_frames, plan.dt))
+                  guarded=plan.physics.walls is not None, probes=_probe_series(plan.points, run.probe_frames, plan.dt),
+                  physics=plan.physics)

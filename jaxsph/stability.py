@@ -71,8 +71,8 @@ def _cases(quick: bool) -> list[Case]:
         c.append(Case(f"cfl {cfl:g}", "koshizuka-oka", {"dr": dr}, t1, {"cfl": cfl}, what="time-step sweep, case 1"))
     if not quick:  # why the enforced range is what it is: the rejected time steps, run with the check off
         paper = ", paper's source and surface"
-        for cfl, kw, label in ((0.05, {}, ""), (0.5, {}, ""), (0.05, PAPER_SOURCE_AND_SURFACE, paper),
-                               (0.1, PAPER_SOURCE_AND_SURFACE, paper)):
+        for cfl, kw, label in ((0.5, {}, ""), (0.05, {"wall": "source"}, ", wall rows"),
+                               (0.05, PAPER_SOURCE_AND_SURFACE, paper), (0.1, PAPER_SOURCE_AND_SURFACE, paper)):
             c.append(Case(f"probe: cfl {cfl:g}{label}", "koshizuka-oka", {"dr": dr}, t1,
                           {"cfl": cfl, "check_cfl": False, **kw},
                           what="outside the enforced CFL range, range check off (not a user setting)"))
@@ -199,7 +199,7 @@ def _record(r) -> dict:
     e = _energy(r)
     gain = energy_gain(r)
     cg = r.cg_stats()
-    de = r.steps.get("density_error_abs", r.steps["density_error"])
+    de = r.steps["density_error"]  # the compression, max (rho* - rho0) / rho0: sparse water is not an error
     return {
         "particles": r.scene.counts()["total"], "t_end": float(r.t[-1]), "steps": r.n_steps, "dt": r.dt,
         "runtime_s": r.runtime_s, "compile_s": r.compile_s,
@@ -253,7 +253,7 @@ def _f(v, spec):
 
 def format_table(recs) -> str:
     """The suite's Markdown table: one row per case record of ``run_case``."""
-    head = ["case", "status", "particles", "steps", "dt [s]", "run s", "max |drho|/rho0 %", "E gain % of PE0",
+    head = ["case", "status", "particles", "steps", "dt [s]", "run s", "max (rho* - rho0)/rho0 %", "E gain % of PE0",
             "fluid through walls", "over walls", "wall stops", "CG median/max", "max CG residual", "max CFL"]
     rows = []
     for r in recs:

@@ -52,59 +52,63 @@ RELAXATION = 0.3
 #: oscillation that gains energy at small time steps and fine spacings (docs/decisions.md)
 DENSITY_CORRECTION = 0.5
 
-#: the relaxation time of the density terms with the hydrostatic walls, in ``h / U`` (``simulate.physics_for``; ``U``
-#: the scene's velocity scale): ten steps at C = 0.35, whatever the step (docs/decisions.md)
-DENSITY_TIME = 3.5
+#: the share of the predicted velocity's divergence that one step's continuity source removes when its density terms
+#: relax over a time (``Physics.density_time``). The projection is approximate (the PPE's Laplacian is not the
+#: divergence of eq. (7)'s gradient, least of all beside the walls): removing all of it lets the wall pressure
+#: oscillate from step to step, with period 2 and a growing amplitude, at small time steps (docs/decisions.md)
+DIVERGENCE_SHARE = 0.7
+
+#: the relaxation time of the density terms with the hydrostatic walls, in ``sqrt(H / g)`` (``simulate.physics_for``;
+#: ``H`` the water column's height): a time of the flow, not of the discretisation, so that the terms' share of a
+#: step falls with the spacing and the time step (ten steps at H/dr = 40 and C = 0.35; docs/decisions.md)
+DENSITY_TIME = 0.05
 
 #: the default relative CG tolerance of the PPE (``Physics.tol``): the front and the density error of the dam
 #: breaks are those of a 100x tighter solve, at 0.6 of its CG iterations (docs/decisions.md)
 TOL = 1e-3
 
-__all__ = ["TOL", "DENSITY_TIME", "hydrostatic_walls", "SOURCES", "SURFACES", "WALL_PRESSURES", "neumann_walls", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
+__all__ = ["TOL", "DENSITY_TIME", "DIVERGENCE_SHARE", "hydrostatic_walls", "SOURCES", "SURFACES", "WALL_PRESSURES", "neumann_walls", "RELAXATION", "DENSITY_CORRECTION", "pressure_system", "Physics", "Params", "State", "CoarseCache", "StepInfo", "make_step",
            "pressure_roughness", "time_step", "with_coarse", "kernel_and_h", "search"]
 
 
 class Physics(eqx.Module):
-    """Static model choices of the step (all fields static: a change recompiles).
+    """Static model choices of the step (all fields static: a change recompiles; docs/method.md, docs/decisions.md).
 
     Attributes:
-        kernel: the smoothing kernel (``kernels.Kernel``).
-        dr: initial particle spacing [m].
-        rho0: rest density [kg/m^3].
-        g: gravity [m/s^2], acting along -y.
+        kernel: the smoothing kernel (``kernels.Kernel``); dr: initial particle spacing [m].
+        rho0: rest density [kg/m^3]; g: gravity [m/s^2], acting along -y.
         beta: free-surface threshold of eq. (17): a fluid or wall particle with ``rho* < beta rho0`` gets p = 0.
         viscous: include the laminar viscous term ``nu lap u`` (eq. 8).
         moving_walls: the scene has walls with prescribed motion (a gate), advanced by their velocity.
-        tol: relative CG tolerance, stop at ``|b - A u| <= tol |b|`` (the default's cost: docs/performance.md).
-        maxiter: CG iteration limit.
+        tol: relative CG tolerance, stop at ``|b - A u| <= tol |b|``; maxiter: CG iteration limit.
         solver: ``"pcg"`` (preconditioned CG that reports its iterations) or ``"jax"``
             (``jax.scipy.sparse.linalg.cg``); see ``pressure.solve_ppe``.
-        coarse: the aggregates of the two-level preconditioner (``pressure.Aggregates``); ``None``: Jacobi
-            only. ``simulate.physics_for`` lays boxes of ``COARSE_BOX`` spacings over the tank.
+        coarse: the aggregates of the two-level preconditioner (``pressure.Aggregates``); ``None``: Jacobi only.
         coarse_every: integer >= 1: with ``State.coarse``, ``A_c^-1`` is recomputed every ``coarse_every``
             steps and reused in between (a stale ``A_c`` changes the CG count, not ``p``).
-        surface: the free-surface treatment, one of ``SURFACES``. ``"extrapolated"`` (default, module
-            ``surface``): the surface particles' pressure extrapolated to zero half a spacing outside them, its
-            factor ``kappa`` in eq. (7), wet walls at the water line, no force from dry walls, eq. (7) and the
-            divergence in ``rho0``. ``"paper"``: p = 0 on the surface particles (eq. 17), eq. (7) in ``rho*``.
+        surface: one of ``SURFACES``. ``"extrapolated"`` (default, module ``surface``): the surface particles'
+            pressure extrapolated to zero half a spacing outside them, its factor ``kappa`` in eq. (7), wet walls
+            at the water line, eq. (7) and the divergence in ``rho0``. ``"paper"``: p = 0 on the surface particles.
         source: the PPE right-hand side, one of ``SOURCES``. ``"continuity"`` (default): ``(gamma (rho0 - rho_c)
-            + rho_c dt div u* + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, ``rho_c`` (``Particles.rho``, ``rho0``
-            on the free surface) integrated by ``d rho / dt = -rho div u``, ``gamma = DENSITY_CORRECTION``;
-            ``"density"`` (eq. 14): ``(rho0 - rho*) / (rho0 dt^2)``, stiff at small dt (docs/decisions.md);
-            ``"mixed"`` (Asai et al. 2012): ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``.
-        relaxation: ``alpha`` in [0, 1] of the ``"mixed"`` (required) and ``"continuity"`` sources; ``None``:
-            ``RELAXATION`` for ``"continuity"``; must be ``None`` for ``"density"``.
-        tension: ``False`` (default): ``p <- max(p, 0)`` after the solve (as in MPS, Koshizuka & Oka), before the
-            gradient and the carried pressure. ``True`` (the paper): the PPE's solution, negative where the
-            source reads an expansion, which can throw particles apart (docs/decisions.md).
-        wall: the wall pressure, one of ``WALL_PRESSURES``: ``"source"`` (default), wall rows with the PPE's
-            source; ``"neumann"``, the Neumann condition at the wall (``neumann_walls``; docs/decisions.md).
-        flag: the free-surface flag, one of ``FLAGS`` (``surface.free_surface``): ``"density"`` (default, eq. 17)
-            or ``"position"`` (a cut-off support, not sparse water; docs/decisions.md).
+            + omega rho_c dt div u* + alpha min(rho0 - rho*, 0)) / (rho0 dt^2)``, ``rho_c`` (``Particles.rho``)
+            integrated by ``d rho / dt = -rho div u``, the shares from ``gamma``, ``divergence_share`` and
+            ``alpha_at``; ``"density"`` (eq. 14): ``(rho0 - rho*) / (rho0 dt^2)``; ``"mixed"`` (Asai et al.
+            2012): ``div u* / dt + alpha (rho0 - rho*) / (rho0 dt^2)``.
+        relaxation: ``alpha`` in [0, 1] of the ``"mixed"`` (required) and ``"continuity"`` sources.
+        tension: ``False`` (default): ``p <- max(p, 0)`` after the solve (as in MPS). ``True`` (the paper): the
+            PPE's solution, negative where the source reads an expansion.
+        wall: one of ``WALL_PRESSURES``: ``"hydrostatic"`` (default, ``hydrostatic_walls``), a PPE that still
+            water solves; ``"source"`` (the paper's), wall rows with the PPE's source; ``"neumann"``, the Neumann
+            condition at the wall (``neumann_walls``).
+        flag: one of ``FLAGS`` (``surface.free_surface``): ``"position"`` (a cut-off support, not sparse water) or
+            ``"density"`` (eq. 17); ``None`` (default): ``"position"`` with the hydrostatic walls, else ``"density"``.
+        density_time: the relaxation time [s] of the continuity source's density terms, ``gamma = alpha =
+            min(dt / density_time, 1)``, ``omega = DIVERGENCE_SHARE``; ``None``: ``DENSITY_CORRECTION``, ``alpha``
+            and ``omega = 1`` per step. ``simulate.physics_for`` sets ``DENSITY_TIME sqrt(H / g)``.
         walls: ``(x_left, x_right, y_floor, y_top)`` [m]: the wall rows' centre lines and the wall top of a
             rectangular tank (set by ``simulate.physics_for``); ``None``: no guard. Fluid whose step would cross
-            a wall row from inside (below the top) is stopped half a spacing inside, its velocity into the wall
-            removed, and counted in ``StepInfo.wall_stops`` (docs/decisions.md).
+            a wall row from inside is stopped half a spacing inside, its velocity into the wall removed, and
+            counted in ``StepInfo.wall_stops``.
     """
 
     kernel: Kernel
@@ -123,11 +127,15 @@ class Physics(eqx.Module):
     source: str = eqx.field(static=True, default="continuity")
     relaxation: float | None = eqx.field(static=True, default=None)
     tension: bool = eqx.field(static=True, default=False)
-    wall: str = eqx.field(static=True, default="source")
-    flag: str = eqx.field(static=True, default="density")
+    wall: str = eqx.field(static=True, default="hydrostatic")
+    flag: str | None = eqx.field(static=True, default=None)
     density_time: float | None = eqx.field(static=True, default=None)
     walls: tuple[float, float, float, float] | None = eqx.field(
         static=True, default=None, converter=lambda w: None if w is None else tuple(float(v) for v in w))
+
+    def __post_init__(self):
+        if self.flag is None:
+            self.flag = "position" if self.wall == "hydrostatic" else "density"
 
     def __check_init__(self):
         if isinstance(self.coarse_every, bool) or not isinstance(self.coarse_every, int) or self.coarse_every < 1:
@@ -140,9 +148,11 @@ class Physics(eqx.Module):
             raise ValueError(f"flag: {self.flag!r} is not one of {FLAGS}")
         if self.surface not in SURFACES:
             raise ValueError(f"surface: {self.surface!r} is not one of {SURFACES}")
-        if self.wall == "hydrostatic" and (self.surface != "extrapolated" or self.flag != "position"):
-            raise ValueError("wall: 'hydrostatic' needs surface='extrapolated' (it completes the surface rows' supports) "
-                             "and flag='position' (with eq. (17)'s flag its wall pressure is as noisy as the defaults')")
+        if self.wall == "hydrostatic" and (self.surface != "extrapolated" or self.flag != "position"
+                                           or self.source != "continuity"):
+            raise ValueError("wall: 'hydrostatic' (the default) needs surface='extrapolated' (it completes the surface "
+                             "rows' supports), flag='position' (with eq. (17)'s flag its wall pressure is as noisy as "
+                             "the wall rows') and source='continuity' (its density terms); wall='source' for the others")
         if self.density_time is not None and self.relaxation is not None:
             raise ValueError("density_time: sets the relaxation of both density terms; leave relaxation=None")
         if self.density_time is not None and self.source != "continuity":
@@ -164,6 +174,11 @@ class Physics(eqx.Module):
         """The share of ``rho0 - rho_c`` that one step's continuity source removes: ``min(dt / density_time, 1)``,
         or ``DENSITY_CORRECTION`` without a ``density_time``."""
         return DENSITY_CORRECTION if self.density_time is None else min(dt / self.density_time, 1.0)
+
+    def divergence_share(self) -> float:
+        """The share of ``div u*`` that one step's continuity source removes: ``DIVERGENCE_SHARE`` with a
+        ``density_time``, 1 without."""
+        return 1.0 if self.density_time is None else DIVERGENCE_SHARE
 
     def alpha_at(self, dt: float) -> float:
         """The share of the summation density's compression that one step's source removes: ``min(dt / density_time,
@@ -486,7 +501,7 @@ def pressure_system(physics: Physics, pairs, P: Particles, r_star, u_star, rho_s
         if physics.source == "mixed":
             source = div_star / dt + physics.alpha * source
         else:  # continuity: a share of rho_c's error, the divergence of u*, alpha times the compression of rho*
-            source = (physics.gamma(dt) * (physics.rho0 - P.rho) + P.rho * dt * div_star
+            source = (physics.gamma(dt) * (physics.rho0 - P.rho) + physics.divergence_share() * P.rho * dt * div_star
                       + physics.alpha_at(dt) * jnp.minimum(physics.rho0 - rho_star, 0.0)) / (physics.rho0 * dt**2)
     refresh = None if cache is None else cache.age >= physics.coarse_every
     lap_rho = rho_star

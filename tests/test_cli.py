@@ -190,8 +190,8 @@ def test_ppe_source_option_reaches_the_physics():
 
 
 def test_wall_pressure_option_reaches_the_physics_and_the_summary(tmp_path, capsys):
-    """``--wall-pressure neumann`` sets ``Physics.wall`` and summary.json and the table name it; the default is
-    ``source``. Catches the flag dropped on its way to ``simulate`` or a summary that names the default instead."""
+    """``--wall-pressure source`` sets ``Physics.wall`` and summary.json and the table name it; the default is
+    ``hydrostatic``. Catches the flag dropped on its way to ``simulate`` or a summary that names the default instead."""
     from jaxsph import dam_break
     from jaxsph.cli import _options, _parser
     from jaxsph.models import WALLS
@@ -201,18 +201,18 @@ def test_wall_pressure_option_reaches_the_physics_and_the_summary(tmp_path, caps
     for name in WALLS:
         args = _parser().parse_args(["run", "dam-break", "--wall-pressure", name])
         assert physics_for(scene, **_options(args)).wall == name
-    assert physics_for(scene).wall == "source"
+    assert physics_for(scene).wall == "hydrostatic"
     rc = main(["run", "dam-break", "--column", "0.05", "0.1", "--tank", "0.15", "0.12", "--dr", "0.01",
-               "--t-end", "0.01", "--wall-pressure", "neumann", "--out", str(tmp_path), "--quiet"])
+               "--t-end", "0.01", "--wall-pressure", "source", "--out", str(tmp_path), "--quiet"])
     assert rc == 0
-    assert json.loads((tmp_path / "summary.json").read_text())["wall_pressure"] == "neumann"
-    assert "walls neumann" in capsys.readouterr().out
+    assert json.loads((tmp_path / "summary.json").read_text())["wall_pressure"] == "source"
+    assert "walls source" in capsys.readouterr().out
 
 
 def test_surface_flag_and_divergence_free_source_reach_the_physics_and_the_summary(tmp_path, capsys):
     """``--surface-flag position --ppe-source divergence-free`` run as ``Physics(flag="position", source="mixed",
-    relaxation=0)``, and summary.json and the table name them. Catches a flag name mapped to the other flag, or a
-    divergence-free source that keeps a density term."""
+    relaxation=0)`` with the wall rows, whose own flag is eq. (17)'s, and summary.json and the table name them. Catches a
+    flag name mapped to the other flag, or a divergence-free source that keeps a density term."""
     from jaxsph import dam_break
     from jaxsph.cli import _options, _parser
     from jaxsph.simulate import physics_for
@@ -221,7 +221,8 @@ def test_surface_flag_and_divergence_free_source_reach_the_physics_and_the_summa
     args = _parser().parse_args(["run", "dam-break", "--surface-flag", "position", "--ppe-source", "divergence-free"])
     physics = physics_for(scene, **_options(args))
     assert (physics.flag, physics.source, physics.alpha) == ("position", "mixed", 0.0)
-    assert physics_for(scene).flag == "density"
+    args = _parser().parse_args(["run", "dam-break", "--ppe-source", "divergence-free"])
+    assert (physics_for(scene, **_options(args)).flag, physics_for(scene).flag) == ("density", "position")
     assert main(["run", "dam-break", "--column", "0.05", "0.1", "--tank", "0.15", "0.12", "--dr", "0.01",
                  "--t-end", "0.01", "--surface-flag", "position", "--ppe-source", "divergence-free",
                  "--out", str(tmp_path), "--quiet"]) == 0

@@ -1,5 +1,7 @@
 """The step and the rollout: physics on whole runs, and the guarantees of the driver."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,7 +24,7 @@ def test_scene_physics_are_defaults_the_caller_overrides():
     assert tank.physics == () == koshizuka_oka(dr=0.008).physics  # every scene runs the defaults
     ph = physics_for(tank)
     assert (ph.source, ph.alpha, ph.surface, ph.tension) == ("continuity", 0.3, "extrapolated", False)
-    mixed = dam_break(dr=0.02, physics=(("source", "mixed"), ("relaxation", 0.05)))
+    mixed = dam_break(dr=0.02, physics=(("source", "mixed"), ("relaxation", 0.05), ("wall", "source")))
     ph = physics_for(mixed)
     assert (ph.source, ph.relaxation) == ("mixed", 0.05)
     ph = physics_for(mixed, source="density")  # the caller's source drops the scene's relaxation
@@ -33,26 +35,28 @@ def test_scene_physics_are_defaults_the_caller_overrides():
         hydrostatic(dr=0.02, physics=("source", "density"))
 
 
-def test_hydrostatic_walls_bring_their_flag_and_relaxation_time():
-    """``physics_for(scene, wall="hydrostatic")`` takes the position flag and relaxes both density terms over
-    ``DENSITY_TIME h / U`` (``gamma = alpha = dt / density_time``, capped at 1); an explicit ``relaxation`` keeps the
-    per-step terms. A combination the option was not built for is a ``ValueError`` naming the parameter: eq. (17)'s
-    flag, the paper's surface, ``density_time`` with a ``relaxation`` or another source, one that is not positive."""
+def test_the_default_walls_bring_their_flag_and_relaxation_time():
+    """``physics_for(scene)``, the hydrostatic walls, takes the position flag and relaxes both density terms over
+    ``DENSITY_TIME sqrt(H / g)`` (``gamma = alpha = dt / density_time``, capped at 1); an explicit ``relaxation`` keeps
+    the per-step terms, and the paper's wall rows (``wall="source"``) come with eq. (17)'s flag. A combination the
+    hydrostatic walls were not built for is a ``ValueError`` naming the parameter: eq. (17)'s flag, the paper's
+    surface or source, ``density_time`` with a ``relaxation`` or another source, one that is not positive."""
     from jaxsph.step import DENSITY_CORRECTION, DENSITY_TIME, Physics
 
     tank = hydrostatic(dr=0.02)
-    ph = physics_for(tank, wall="hydrostatic")
-    tau = DENSITY_TIME * tank.h_ratio * tank.dr / tank.velocity_scale
-    assert (ph.flag, ph.relaxation) == ("position", None) and ph.density_time == pytest.approx(tau, rel=1e-12)
+    ph = physics_for(tank)
+    tau = DENSITY_TIME * math.sqrt(tank.column[1] / 9.81)
+    assert (ph.wall, ph.flag, ph.relaxation) == ("hydrostatic", "position", None)
+    assert ph.density_time == pytest.approx(tau, rel=1e-12)
     assert ph.gamma(0.1 * tau) == pytest.approx(0.1) == ph.alpha_at(0.1 * tau) and ph.gamma(2 * tau) == 1.0
-    ph = physics_for(tank, wall="hydrostatic", relaxation=0.2)
+    ph = physics_for(tank, relaxation=0.2)
     assert ph.density_time is None and (ph.gamma(1e-3), ph.alpha_at(1e-3)) == (DENSITY_CORRECTION, 0.2)
-    assert physics_for(tank).density_time is None
-    k = physics_for(tank).kernel
-    for kw, name in (({"wall": "hydrostatic", "flag": "density"}, "wall"),
-                     ({"wall": "hydrostatic", "flag": "position", "surface": "paper"}, "wall"),
+    ph = physics_for(tank, wall="source")
+    assert (ph.flag, ph.density_time) == ("density", None)
+    k = ph.kernel
+    for kw, name in (({"flag": "density"}, "wall"), ({"surface": "paper"}, "wall"), ({"source": "density"}, "wall"),
                      ({"density_time": 0.01, "relaxation": 0.3}, "density_time"),
-                     ({"density_time": 0.01, "source": "density"}, "density_time"),
+                     ({"density_time": 0.01, "source": "density", "wall": "source"}, "density_time"),
                      ({"density_time": 0.0}, "density_time"), ({"density_time": -1.0}, "density_time")):
         with pytest.raises(ValueError, match=name):
             Physics(k, 0.02, **kw)
@@ -207,7 +211,7 @@ def test_mixed_source_case1_is_bounded():
     over 0.5, fluid removed or through a wall, frequent wall-guard stops) or moves the front more than 12 % off the
     data."""
     scene = koshizuka_oka(dr=0.008)
-    r = simulate(scene, t_end=0.3, progress=False, source="mixed", relaxation=0.05)
+    r = simulate(scene, t_end=0.3, progress=False, source="mixed", relaxation=0.05, wall="source")
     e = compare(DATASETS["ko1996_front_pysph"], r.t, r.front, scene.column)
     assert e["mre"] <= 12.0
     assert float(np.max(r.steps["cfl"])) < 0.5
@@ -236,7 +240,8 @@ def test_nonfinite_state_stops_with_a_named_error_and_keeps_results():
 
 @pytest.mark.parametrize("source", ["density", "continuity"])
 def test_first_step_pressure_and_the_time_step(source):
-    """One step from rest in a 0.2 x 0.4 m tank (dr = 0.01) at dt and dt / 4. With the paper's source the
+    """One step from rest in a 0.2 x 0.4 m tank (dr = 0.01) at dt and dt / 4, the paper's wall rows (the default walls'
+    first step: ``tests/test_pressure.py``). With the paper's source the
     cut-off kernel support below the free surface reads as expansion, a source ~ 1/dt^2: the pressure
     deficit grows as dt shrinks (measured: 29 % and 261 % RMS of rho g H). The continuity density sees
     no such artefact: its first pressure, ``div(grad p / rho) = div u* / dt`` with ``u* = g dt``,
@@ -248,7 +253,7 @@ def test_first_step_pressure_and_the_time_step(source):
     from jaxsph.simulate import setup
 
     scene = hydrostatic(width=0.2, depth=0.4, dr=0.01, nu=0.0, physics=())  # the dam breaks' model
-    physics = physics_for(scene, source=source, tension=True)  # the solved pressure, negative parts kept
+    physics = physics_for(scene, source=source, tension=True, wall="source")  # the solved pressure, negative kept
     _, _, dt = setup(scene, 1.0, 0.05)
     P = scene.particles()
     f = np.asarray(P.kind) == FLUID

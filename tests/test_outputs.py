@@ -43,7 +43,7 @@ def test_frames_and_movie_of_case_1(tmp_path):
     assert np.allclose(last.point_data["velocity"][:, :2], state["vel"][live], atol=1e-12)
     assert np.allclose(last.point_data["pressure"], state["p"][live])
     first = meshio.read(frames[0][1])
-    top = first.points[:, 1] > 0.292 - 0.008
+    top = (first.points[:, 1] > 0.292 - 0.008) & (first.points[:, 0] > 0.008)  # the wall completes the corner's support
     assert first.point_data["free_surface"][top & (first.point_data["kind"] == FLUID)].all()
     movie = [f for f in os.listdir(tmp_path) if f.startswith("run.")]
     assert movie in (["run.mp4"], ["run.gif"]) and (tmp_path / movie[0]).stat().st_size > 10_000

@@ -148,15 +148,18 @@ def test_case2_front_against_its_data():
     assert r.fluid_outside_tank() == 0 and r.cg_stats()["unconverged_steps"] == 0
 
 
-def test_case1_at_the_smallest_time_step_gains_no_energy():
-    """Case 1 at dr = 0.016 and the smallest Courant number the continuity source allows (0.1), to 0.42 s: the
-    fluid's kinetic + potential energy never rises above its initial value by more than 0.005 % of the potential
-    energy (measured 0.0000 %; the projection and the free surface only remove energy). Catches a PPE source that
-    removes all of the continuity density's error in every step (``step.DENSITY_CORRECTION = 1``: a period-2
-    pressure oscillation, 0.018 % here and 0.26 % at dr = 0.008) or a source whose error grows like 1/dt^2."""
-    from jaxsph.simulate import CFL_RANGE
+@pytest.mark.parametrize("wall", ["hydrostatic", "source"])
+def test_case1_at_the_smallest_time_step_gains_no_energy(wall):
+    """Case 1 at dr = 0.016 and the smallest Courant number each wall model allows (``simulate.cfl_range``: 0.05 with
+    the default, hydrostatic walls, 0.1 with the wall rows), to 0.42 s: the fluid's kinetic + potential energy never
+    rises above its initial value by more than 0.005 % of the potential energy (measured MEASURED). Catches a wall-row
+    source that removes all of the continuity density's error in every step (``step.DENSITY_CORRECTION = 1``: a
+    period-2 pressure oscillation, 0.018 % here and 0.26 % at dr = 0.008) or a source whose error grows like 1/dt^2."""
+    from jaxsph.simulate import cfl_range, physics_for
     from jaxsph.stability import energy_gain
 
-    r = simulate(koshizuka_oka(dr=0.016), cfl=CFL_RANGE["continuity"][0], progress=False, snapshot_times=[])
+    scene = koshizuka_oka(dr=0.016)
+    cfl = cfl_range(physics_for(scene, wall=wall, coarse=None))[0]
+    r = simulate(scene, cfl=cfl, progress=False, snapshot_times=[], wall=wall)
     assert r.t[-1] == pytest.approx(0.42)
     assert energy_gain(r) <= 5e-5

@@ -368,7 +368,7 @@ def test_neumann_walls_hold_still_water_with_hydrostatic_dummies():
     particles read ``1.009 rho g (H - y)`` within 0.002 (the fluid's own lattice factor), and the water stays within
     0.05 dr of its start. Measured: offsets exact to 1e-9 Pa, floor walls 1.009, 0.003 dr. A dummy offset of the
     wrong sign puts the dummies 2 rho g dr off; with the PPE's source on the wall rows instead of the Neumann
-    right-hand side (the default walls) the floor's wall particles read 1.005."""
+    right-hand side (the wall rows, ``wall="source"``) the floor's wall particles read 1.005."""
     from jaxsph import simulate
     from jaxsph.particles import WALL
 
@@ -391,8 +391,11 @@ def test_neumann_walls_hold_still_water_with_hydrostatic_dummies():
 
 def _rest_system(wall):
     """The PPE of the still tank's first step from rest (0.2 x 0.4 m at dr = 0.01, C = 0.35, the position flag, no
-    density terms in the source): ``(scene, P, r*, system, b)``."""
-    from jaxsph import hydrostatic
+    density terms in the source, the whole divergence of ``u*``: ``DIVERGENCE_SHARE`` 1): ``(scene, P, r*, system,
+    b)``."""
+    from unittest import mock
+
+    from jaxsph import hydrostatic, step
     from jaxsph.simulate import physics_for
     from jaxsph.step import Params, kernel_and_h, pressure_system, search
 
@@ -406,7 +409,8 @@ def _rest_system(wall):
     u = jnp.where(fl, P.vel + jnp.array([0.0, -9.81]) * dt, P.vel)
     pos = jnp.where(fl, P.pos + u * dt, P.pos)
     pairs = make_pairs(pos, search(pos, P.mask, radius, scene.grid(), params), kernel, h)
-    _, system, b, _ = pressure_system(physics, pairs, P, pos, u, density(pairs, P.mass), dt, kernel, params.h_ratio)
+    with mock.patch.object(step, "DIVERGENCE_SHARE", 1.0):
+        _, system, b, _ = pressure_system(physics, pairs, P, pos, u, density(pairs, P.mass), dt, kernel, params.h_ratio)
     return scene, P, pos, system, b
 
 

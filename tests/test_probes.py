@@ -8,7 +8,7 @@ import pytest
 
 from jaxsph import Kernel, hydrostatic, koshizuka_oka, simulate
 from jaxsph.cli import main
-from jaxsph.diagnostics import DATASETS, pressure_errors
+from jaxsph.diagnostics import DATASETS, pressure_errors, running_mean
 from jaxsph.particles import FLUID, WALL
 from jaxsph.probes import check_probes, probe_pressure
 from jaxsph.scenes import BUCHNER_H, buchner
@@ -137,7 +137,7 @@ def test_buchner_has_its_probe_on_the_right_wall_face():
 def test_neumann_walls_give_a_wall_pressure_independent_of_the_time_step():
     """Case 1 at dr = 0.008 to 0.42 s with a probe on the right wall at (0.584, 0.01) m and ``wall="neumann"``: the
     probe's mean over t = 0.2-0.4 s (the impact and the run-up) at CFL 0.35 and 0.15 agrees within 0.1 rho g H
-    (measured: 0.895 and 0.913). With the default walls, whose rows carry the PPE source, it is 1.33 against 1.97
+    (measured: 0.895 and 0.913). With the wall rows (``wall="source"``), which carry the PPE source, it is 1.33 against 1.97
     (the mutant that keeps the source on the wall rows fails here; the dummies' offset is checked on still water in
     ``test_pressure.py``)."""
     scene = koshizuka_oka(dr=0.008)
@@ -151,21 +151,38 @@ def test_neumann_walls_give_a_wall_pressure_independent_of_the_time_step():
     assert 0.6 < means[0] < 1.2, means
 
 
-def test_hydrostatic_walls_give_a_smooth_wall_pressure_that_converges_in_time():
-    """Buchner's tank at H/dr = 20 (dr = 0.03) to 1.5 s with ``wall="hydrostatic"`` (the position flag, the density
-    terms relaxed over ``step.DENSITY_TIME``): P1's raw series has a noise (``diagnostics.pressure_errors``) under
-    0.2 rho g H at CFL 0.35, and its mean over T = 3-5 at CFL 0.35 and 0.15 agrees within 0.1 rho g H. Measured:
-    noise 0.141, means 0.598 and 0.560. The defaults give noise 0.356 and means 0.718 and 2.63, so both bounds fail
-    for them; the hydrostatic walls with the defaults' per-step density terms (``relaxation=0.3``, no
-    ``density_time``) give noise 0.212 (means 0.609 / 0.615), and fail the first."""
+def test_the_wall_pressure_is_smooth_and_converges_in_time():
+    """Buchner's tank at H/dr = 20 (dr = 0.03) to 1.5 s with the defaults (the hydrostatic walls, the position flag,
+    the density terms relaxed over ``step.DENSITY_TIME``): P1's raw series has a noise (``diagnostics.pressure_errors``)
+    under 0.2 rho g H at CFL 0.35, and its mean over T = 3-5 at CFL 0.35 and 0.15 agrees within 0.1 rho g H.
+    Measured: MEASURED. The wall rows (``wall="source"``, the defaults up to commit 793e8e1) give noise 0.356 and
+    means 0.718 and 2.63, so both bounds fail for them; the hydrostatic walls with the wall rows' per-step density
+    terms (``relaxation=0.3``, no ``density_time``) give noise 0.212 (means 0.609 / 0.615), and fail the first."""
     scene = buchner(dr=0.03)
     H = scene.column[1]
     out = {}
     for cfl in (0.35, 0.15):
-        r = simulate(scene, t_end=1.5, cfl=cfl, progress=False, snapshot_times=[], wall="hydrostatic")
+        r = simulate(scene, t_end=1.5, cfl=cfl, progress=False, snapshot_times=[])
         t, p = np.asarray(r.probes[0]["t"]), np.asarray(r.probes[0]["p"])
         T = t * np.sqrt(9.81 / H)
         out[cfl] = (float((p / (RHO_G * H))[(T >= 3) & (T <= 5)].mean()),
                     pressure_errors(DATASETS["buchner2002_p1"], t, p, scene.column)["noise"])
     assert out[0.35][1] < 0.2, out
     assert abs(out[0.35][0] - out[0.15][0]) < 0.1, out
+
+
+@pytest.mark.slow
+def test_the_wall_pressure_does_not_oscillate_from_step_to_step_at_small_steps():
+    """Buchner's tank at H/dr = 40 (dr = 0.015) to 1.5 s at CFL 0.1 with the defaults: P1's raw series minus its
+    running mean (T > 3) has a lag-1 autocorrelation above 0.3 and a noise under 0.15 rho g H. Measured: 0.74 and
+    0.099. With the whole divergence of ``u*`` removed each step (``step.DIVERGENCE_SHARE = 1``) the wall pressure
+    oscillates with period 2 and a growing amplitude after T = 4: autocorrelation -0.80, noise 0.25-0.38."""
+    scene = buchner(dr=0.015)
+    H = scene.column[1]
+    r = simulate(scene, t_end=1.5, cfl=0.1, progress=False, snapshot_times=[])
+    t, p = np.asarray(r.probes[0]["t"]), np.asarray(r.probes[0]["p"])
+    T, P = t * np.sqrt(9.81 / H), p / (RHO_G * H)
+    dev = (P - running_mean(T, P))[T > 3]
+    lag1 = float(np.corrcoef(dev[:-1], dev[1:])[0, 1])
+    noise = pressure_errors(DATASETS["buchner2002_p1"], t, p, scene.column)["noise"]
+    assert lag1 > 0.3 and noise < 0.15, (lag1, noise)
