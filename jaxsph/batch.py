@@ -80,10 +80,16 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
                  progress: bool = False, **physics_kw) -> BatchResult:
     """Run ``scene_fn(dr=d)`` for every ``d`` in ``drs`` to ``t_end``, batched with ``jax.vmap`` (or one
     after the other with ``batched=False``), with a common capacity, grid and time step. The wall guard
-    (``step.Physics.walls``) is off: its wall lines depend on the spacing."""
+    (``step.Physics.walls``) is off: its wall lines depend on the spacing. The members run the paper's wall rows
+    (``wall="source"``): the default walls read the spacing through ``Physics.dr`` (the position flag's volume),
+    which the members share."""
     drs = [float(d) for d in drs]
     if len(drs) < 1 or min(drs) <= 0:
         raise ValueError(f"drs: need at least one positive spacing, got {drs!r}")
+    physics_kw = {"wall": "source", **physics_kw}
+    if physics_kw["wall"] == "hydrostatic" and len(set(drs)) > 1:
+        raise ValueError("wall: 'hydrostatic' reads the spacing through Physics.dr, which a batch of spacings shares; "
+                         "run_spacings takes wall='source' or 'neumann'")
     scenes = [scene_fn(dr=d) for d in drs]
     fine = scenes[int(np.argmin(drs))]
     n_frames, n_sub, dt = setup(fine, t_end, dt_out, cfl, **physics_kw)

@@ -106,7 +106,7 @@ def test_cfl_range_depends_on_the_ppe_source_and_a_gate_does_not_shrink_the_flui
 
     for cfl in (0.1, 0.6):
         with pytest.raises(ValueError, match=r"cfl: .* outside the allowed range \[0.15, 0.5\] for the PPE source 'density'"):
-            simulate(dam_break(**SMALL), progress=False, t_end=0.02, cfl=cfl, source="density")
+            simulate(dam_break(**SMALL), progress=False, t_end=0.02, cfl=cfl, source="density", wall="source")
     lo = CFL_RANGE["continuity"][0]
     r = simulate(dam_break(**SMALL), progress=False, t_end=0.01, cfl=lo, source="continuity", relaxation=0.3)
     assert r.completed

@@ -120,7 +120,7 @@ def test_batch_member_equals_a_plain_simulate_run():
 
     fn = partial(dam_break, column=SMALL["column"], tank=SMALL["tank"], nu=0.0)
     a = run_spacings(fn, [0.01, 0.015], 0.05, batched=True)
-    r = simulate(fn(dr=0.01), t_end=0.05, progress=False, walls=None)
+    r = simulate(fn(dr=0.01), t_end=0.05, progress=False, walls=None, wall="source")
     assert r.dt == pytest.approx(a.dt, rel=1e-12)
     np.testing.assert_allclose(a.front[0], r.front, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.height_left[0], r.height_left, rtol=0, atol=1e-9)

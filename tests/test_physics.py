@@ -58,7 +58,7 @@ def test_still_water_every_frame():
     """Still water through the dam-break path (``jaxsph run dam-break --column 0.2 0.4 --tank 0.2 0.45 --dr 0.01
     --t-end 2``, the defaults), every 0.05 s frame checked: fluid within 0.1 dr of its start and slower than
     1e-3 sqrt(g H) in every frame, pressure within 1 % RMS of ``rho g (H - y)`` from t = 0.1 s on (measured: at most
-    0.004 dr, 7e-5 sqrt(g H), 0.53 %). Catches a wrong gravity, PPE source, Laplacian factor, pressure gradient,
+    0.025 dr, 5.1e-4 sqrt(g H), 0.544 %). Catches a wrong gravity, PPE source, Laplacian factor, pressure gradient,
     wall mirroring or surface pressure: each shifts the hydrostatic balance by its error (with ``kappa = 1`` the
     surface rows are 3 % out of balance and the water moves 0.6 dr) or sets the water moving."""
     scene = dam_break(column=(0.2, 0.4), tank=(0.2, 0.45), dr=0.01)
@@ -152,7 +152,7 @@ def test_case2_front_against_its_data():
 def test_case1_at_the_smallest_time_step_gains_no_energy(wall):
     """Case 1 at dr = 0.016 and the smallest Courant number each wall model allows (``simulate.cfl_range``: 0.05 with
     the default, hydrostatic walls, 0.1 with the wall rows), to 0.42 s: the fluid's kinetic + potential energy never
-    rises above its initial value by more than 0.005 % of the potential energy (measured MEASURED). Catches a wall-row
+    rises above its initial value by more than 0.005 % of the potential energy (measured 0.0007 % and 0.0018 %). Catches a wall-row
     source that removes all of the continuity density's error in every step (``step.DENSITY_CORRECTION = 1``: a
     period-2 pressure oscillation, 0.018 % here and 0.26 % at dr = 0.008) or a source whose error grows like 1/dt^2."""
     from jaxsph.simulate import cfl_range, physics_for

@@ -155,8 +155,8 @@ def test_the_wall_pressure_is_smooth_and_converges_in_time():
     """Buchner's tank at H/dr = 20 (dr = 0.03) to 1.5 s with the defaults (the hydrostatic walls, the position flag,
     the density terms relaxed over ``step.DENSITY_TIME``): P1's raw series has a noise (``diagnostics.pressure_errors``)
     under 0.2 rho g H at CFL 0.35, and its mean over T = 3-5 at CFL 0.35 and 0.15 agrees within 0.1 rho g H.
-    Measured: MEASURED. The wall rows (``wall="source"``, the defaults up to commit 793e8e1) give noise 0.356 and
-    means 0.718 and 2.63, so both bounds fail for them; the hydrostatic walls with the wall rows' per-step density
+    Measured: noise 0.141, means 0.642 and 0.636. The wall rows (``wall="source"``, the defaults up to commit 793e8e1)
+    give noise 0.356 and means 0.718 and 2.63, so both bounds fail for them; the hydrostatic walls with the wall rows' per-step density
     terms (``relaxation=0.3``, no ``density_time``) give noise 0.212 (means 0.609 / 0.615), and fail the first."""
     scene = buchner(dr=0.03)
     H = scene.column[1]
