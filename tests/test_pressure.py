@@ -392,7 +392,7 @@ def test_neumann_walls_hold_still_water_with_hydrostatic_dummies():
 def _rest_system(wall):
     """The PPE of the still tank's first step from rest (0.2 x 0.4 m at dr = 0.01, C = 0.35, the position flag, no
     density terms in the source, the whole divergence of ``u*``: ``DIVERGENCE_SHARE`` 1): ``(scene, P, r*, system,
-    b)``."""
+    b, pairs)``."""
     from unittest import mock
 
     from jaxsph import hydrostatic, step
@@ -411,7 +411,7 @@ def _rest_system(wall):
     pairs = make_pairs(pos, search(pos, P.mask, radius, scene.grid(), params), kernel, h)
     with mock.patch.object(step, "DIVERGENCE_SHARE", 1.0):
         _, system, b, _ = pressure_system(physics, pairs, P, pos, u, density(pairs, P.mass), dt, kernel, params.h_ratio)
-    return scene, P, pos, system, b
+    return scene, P, pos, system, b, pairs
 
 
 @pytest.mark.parametrize("wall", ["source", "hydrostatic"])
@@ -424,7 +424,7 @@ def test_hydrostatic_walls_make_rest_a_solution_of_the_ppe(wall):
     them."""
     from jaxsph.particles import WALL
 
-    scene, P, pos, system, b = _rest_system(wall)
+    scene, P, pos, system, b, _ = _rest_system(wall)
     n = P.capacity
     A = np.asarray(jax.vmap(system.matvec)(jnp.eye(n))).T
     active = np.asarray(system.active)
@@ -449,8 +449,9 @@ def test_completed_supports_give_a_linear_field_a_zero_laplacian_below_the_surfa
     hydrostatic field ``p_h = rho0 g (H - y)``, which the surface rows extrapolate to 0 half a spacing above the
     surface particles, vanishes on the rows below the surface (away from the walls) as it does inside the water: RMS
     under 0.01 of ``sum_j a_ij rho g dr`` (measured 1.7e-4; without the completion ``E`` 0.091, the flux of the
-    neighbours the surface cuts off; 4.5e-15 at mid-depth either way)."""
-    scene, P, pos, system, b = _rest_system("hydrostatic")
+    neighbours the surface cuts off; 4.5e-15 at mid-depth either way). Its derivative stays finite where a row's normal
+    vanishes."""
+    scene, P, pos, system, b, pairs = _rest_system("hydrostatic")
     H, dr = scene.column[1], scene.dr
     x, y, kind = np.asarray(pos[:, 0]), np.asarray(pos[:, 1]), np.asarray(P.kind)
     active = np.asarray(system.active)
@@ -463,3 +464,14 @@ def test_completed_supports_give_a_linear_field_a_zero_laplacian_below_the_surfa
         rms[name] = float(np.sqrt(np.mean(v[top] ** 2)) / scale)
     assert top.sum() >= 20 and np.all(np.asarray(system.extra) >= 0)
     assert rms["completed"] < 0.01 < rms["cut off"], rms
+    # a row whose normal vanishes (its donors' gradients cancel) has a finite derivative: the norm's derivative at 0
+    # is NaN, and it reached the full-run gradient of the calibration (case 1 at dr = 0.008)
+    from jaxsph.pressure import complete_supports
+    from jaxsph.surface import DELTA
+
+    def total(scale):
+        normal = system.ext.normal.at[0].set(0.0) * scale
+        ext = eqx.tree_at(lambda e: e.normal, system.ext, normal)
+        return jnp.sum(complete_supports(eqx.tree_at(lambda q: q.ext, system, ext), pairs, DELTA * dr).extra)
+
+    assert np.isfinite(float(jax.grad(total)(1.0)))
