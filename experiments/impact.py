@@ -1,6 +1,6 @@
 """Wall pressure: the probe's interpolation, and the Buchner (2002) impact at three spacings.
 
-    python experiments/impact.py [--spacings 40 80 160] [--models default paper continuity] [--cached-only]
+    python experiments/impact.py [--spacings 40 80 160] [--models default wall-rows paper] [--cached-only]
 
 1. The probe's interpolation (``jaxsph.probes``): the Shepard sum over fluid and wall particles (the
    package's) against the same sum over fluid only, in a tank at rest (``hydrostatic``, 1 s, probes on the
