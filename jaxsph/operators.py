@@ -13,8 +13,15 @@ from jaxtyping import Array, Bool, Float
 from .kernels import Kernel
 from .neighbours import Neighbours
 
-__all__ = ["Pairs", "gather", "make_pairs", "density", "pressure_gradient", "corrected_gradient",
+__all__ = ["Pairs", "gather", "safe_norm", "make_pairs", "density", "pressure_gradient", "corrected_gradient",
            "shepard_average", "divergence", "viscous_acceleration", "laplacian_weights"]
+
+
+def safe_norm(v):
+    """``(n, 1)`` the Euclidean norm of each row of ``v`` ``(n, d)``, 0 for a zero row, with a finite derivative
+    there (the norm's own derivative at 0 is NaN, and it would reach every gradient through the row)."""
+    some = jnp.any(v != 0, axis=1, keepdims=True)
+    return jnp.where(some, jnp.linalg.norm(jnp.where(some, v, 1.0), axis=1, keepdims=True), 0.0)
 
 
 def gather(x, idx):

@@ -47,7 +47,7 @@ from jax import lax
 from jax.ad_checkpoint import checkpoint_name
 from jaxtyping import Array, Bool, Float, Int
 
-from .operators import Pairs, gather, laplacian_weights
+from .operators import Pairs, gather, laplacian_weights, safe_norm
 from .particles import DUMMY, FLUID, WALL
 from .surface import SurfaceRows
 
@@ -160,8 +160,8 @@ def complete_supports(system: PoissonSystem, pairs: Pairs, delta: float) -> Pois
     row = ext.marked
     normal = jnp.stack([jnp.where(row, ext.per_particle(ext.normal[:, i]), ext.scatter(ext.e * ext.normal[:, i:i + 1]))
                         for i in range(2)], axis=1)
-    some = jnp.any(normal != 0, axis=1, keepdims=True)  # (the norm's derivative at 0 is NaN: kept out of it)
-    normal = normal / jnp.where(some, jnp.linalg.norm(jnp.where(some, normal, 1.0), axis=1, keepdims=True), 1.0)
+    size = safe_norm(normal)
+    normal = normal / jnp.where(size > 0, size, 1.0)
     depth = jnp.where(row, delta, ext.scatter(ext.e * ext.depth) / jnp.where(w > 0, w, 1.0))
     near = row | ((w > 0) & system.active)
     extra = jnp.where(near, jnp.maximum(-jnp.sum(normal * m, axis=1), 0.0) / jnp.maximum(depth, delta), 0.0)

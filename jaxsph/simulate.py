@@ -145,11 +145,11 @@ def physics_for(scene: Scene, coarse: int | None = COARSE_BOX, **kw) -> Physics:
     if boxes is not None:
         kw.setdefault("coarse_every", COARSE_EVERY)
     kw.setdefault("walls", (-0.5 * scene.dr, scene.length + 0.5 * scene.dr, -0.5 * scene.dr, scene.wall_top))
-    if kw.get("wall", "hydrostatic") == "hydrostatic" and kw.get("source", "continuity") == "continuity" \
-            and kw.get("relaxation") is None:
-        kw.setdefault("density_time", DENSITY_TIME * math.sqrt(scene.column[1] / 9.81))
-    return Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
-                   moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
+    physics = Physics(Kernel(scene.kernel), scene.dr, viscous=scene.nu > 0,
+                      moving_walls=scene.gate_speed is not None, coarse=boxes, **kw)
+    if physics.wall == "hydrostatic" and physics.relaxation is None and physics.density_time is None:
+        physics = dataclasses.replace(physics, density_time=DENSITY_TIME * math.sqrt(scene.column[1] / physics.g))
+    return physics
 
 
 def default_cfl(scene: Scene, **physics_kw) -> float:

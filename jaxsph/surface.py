@@ -31,7 +31,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .kernels import Kernel
 from .neighbours import compact
-from .operators import Pairs, gather
+from .operators import Pairs, gather, safe_norm
 from .particles import FLUID, WALL
 
 __all__ = ["SURFACES", "DELTA", "EDGE", "FLAGS", "POSITION_DIVERGENCE", "SurfaceRows", "free_surface",
@@ -163,9 +163,8 @@ def extrapolation(pairs: Pairs, mass, rho0: float, surface, normal_from, donor, 
     rij, grad, w_pair = gather(pairs.rij, rows), gather(pairs.grad, rows), gather(pairs.w, rows)
     vol = gather(jnp.where(normal_from, mass / rho0, 0.0), cols)
     gc = jnp.sum(vol[..., None] * grad, axis=1)
-    some = jnp.any(gc != 0, axis=1, keepdims=True)  # (the norm's derivative at 0 is NaN: kept out of it)
-    size = jnp.where(some, jnp.linalg.norm(jnp.where(some, gc, 1.0), axis=1, keepdims=True), jnp.finfo(gc.dtype).tiny)
-    normal = -gc / size
+    size = safe_norm(gc)
+    normal = -gc / jnp.where(size > 0, size, 1.0)
     d = delta + jnp.sum(rij * normal[:, None, :], axis=-1)
     taper = w_pair * jnp.clip((d - delta) / delta, 0.0, 1.0) ** 2
 
