@@ -29,7 +29,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     if not args.skip_cost:
-        cost = cal.gradient_cost(args.dr, 1000)
+        cost = cal.gradient_cost(args.dr, 1000, repeats=5)
         print(json.dumps(cost, indent=1), flush=True)
         json.dump(cost, open(os.path.join(args.out, "gradient_cost.json"), "w"), indent=1)
         if args.cost_only:

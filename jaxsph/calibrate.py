@@ -1,8 +1,8 @@
 """Differentiable rollouts and calibration against measured surge fronts (``jaxsph calibrate``).
 
 The forward model is the same pure step as ``simulate`` (``step.make_step``), rolled out by ``lax.scan`` over
-frames, each frame a checkpointed (``jax.checkpoint``) scan over its steps: reverse mode stores one state per
-frame and recomputes the steps inside it.
+frames, each frame a scan over checkpointed (``jax.checkpoint``) steps: reverse mode stores each step's start
+state and PPE solution and recomputes one step at a time, without its CG solve.
 
 What the gradient sees:
 
@@ -95,8 +95,8 @@ def low_pass(particles, radius, grid):
 
 #: the ridge on the slope of ``low_pass``'s fit, relative to the weights' sum (offsets in units of h)
 RIDGE = 0.05
-#: what reverse mode keeps of a frame's forward pass besides its start (``jax.checkpoint``): the PPE solution
-#: of every step, so that recomputing the frame skips the CG solves
+#: what reverse mode keeps of a step's forward pass besides its start (``jax.checkpoint``): the PPE solution,
+#: so that recomputing the step skips its CG solve
 CHECKPOINT_POLICY = jax.checkpoint_policies.save_only_these_names(SOLUTION)
 
 
@@ -124,6 +124,8 @@ class FrontModel(eqx.Module):
         ``info``: ``overflow`` (a capacity was exceeded: the result is not valid), ``cg_converged``
         (all solves), ``max_cg_iterations``. ``gate_speed`` [m/s] (may be traced) replaces the scene's."""
         step = make_step(self.physics, self.grid, self.dt)
+        if self.checkpoint:
+            step = jax.checkpoint(step, policy=CHECKPOINT_POLICY)
         P0 = self.scene.particles(params.h_ratio, self.capacity, None, params.kernel_weight, gate_speed)
         state = with_coarse(State(P0, jnp.zeros(())), self.physics)
         dr = self.scene.dr
@@ -139,8 +141,6 @@ class FrontModel(eqx.Module):
             flags = (jnp.any(info.overflow), jnp.all(info.cg_converged), jnp.max(info.cg_iterations))
             return state, (smooth_front(state.particles.pos, state.particles.kind, dr), flags)
 
-        if self.checkpoint:
-            frame = jax.checkpoint(frame, policy=CHECKPOINT_POLICY)
         _, (fronts, (ovf, conv, its)) = jax.lax.scan(frame, state, jnp.arange(len(self.t) - 1))
         f0 = smooth_front(P0.pos, P0.kind, dr)
         info = {"overflow": jnp.any(ovf), "cg_converged": jnp.all(conv), "max_cg_iterations": jnp.max(its)}
@@ -149,8 +149,8 @@ class FrontModel(eqx.Module):
 
 def front_model(scene, t_end: float, dt_out: float = 0.005, cfl: float | None = None, checkpoint: bool = True,
                 h_ratio_max: float = 1.5, tol: float = 1e-8, filter_every: int = 0, **physics_kw) -> FrontModel:
-    """A differentiable front model of ``scene`` to ``t_end``, checkpointed per output frame of
-    ``dt_out`` (reverse mode keeps one frame's steps in memory at a time: keep frames short).
+    """A differentiable front model of ``scene`` to ``t_end`` with a front every ``dt_out``, checkpointed per
+    step (reverse mode keeps one state and one PPE solution per step: memory grows with the steps).
 
     The neighbour grid is sized for ``h_ratio`` up to ``h_ratio_max`` and its capacities are taken from
     a forward ``simulate`` run at the scene's own parameters, with a margin (capacities cannot grow
@@ -264,7 +264,6 @@ def gradient_vs_length(dr: float = 0.008, frames=(3, 9, 18, 36, 67), eps: float 
     _, n_sub, dt = setup(scene, 0.42)
     rows = []
     for k in frames:
-        # checkpoints are per frame: keep frames short (memory grows with the steps in one frame)
         model = front_model(scene, k * n_sub * dt, dt_out=n_sub * dt, tol=1e-10)
 
         def f(hr):
