@@ -12,7 +12,8 @@ are run as one batch by
 - the smoothing length as data: the step computes ``h = h_ratio * dr_ref`` with ``dr_ref`` the finest
   spacing, so member ``k`` gets ``h_ratio * dr_k / dr_ref``; masses (eq. 9) come from each scene.
 
-The member axis is sharded over every available device (``sweep.Members``), so several GPUs (or hosts) each run
+A capacity that one member exceeds grows for all of them and the frame is re-run (as ``simulate`` does). The
+member axis is sharded over every available device (``sweep.Members``), so several GPUs (or hosts) each run
 their share of the spacings in the same call. ``run_spacings(..., batched=False)`` runs the same members one
 after the other with the same grid and time step: the batched result equals it to round-off (tested).
 """
@@ -38,7 +39,8 @@ __all__ = ["BatchResult", "run_spacings"]
 class BatchResult:
     """Per-spacing series at the common frame times ``t`` (``(n_frames + 1,)`` [s]): ``front``,
     ``height_left``, ``height_gauge`` (each ``(n_spacings, n_frames + 1)`` [m]); ``runtime_s`` (excluding
-    compilation), ``compile_s``; ``scenes``; ``dt``; ``cg_iterations`` ``(n_spacings, n_steps)``."""
+    compilation), ``compile_s``; ``scenes``; ``dt``; ``cg_iterations`` ``(n_spacings, n_steps)``; ``grid``: the
+    common grid the run ended on (in lattice units, its capacities grown where they overflowed)."""
 
     scenes: list
     t: np.ndarray
@@ -50,6 +52,7 @@ class BatchResult:
     compile_s: float
     cg_iterations: np.ndarray
     batched: bool
+    grid: Grid | None = None
 
     def errors(self, k: int) -> list[dict]:
         """Errors of member ``k`` against every data file of its scene (as ``Result.errors``)."""
@@ -77,12 +80,18 @@ def lattice_grid(scenes, t_end: float) -> Grid:
 
 
 def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float | None = None, batched: bool = True,
-                 progress: bool = False, **physics_kw) -> BatchResult:
+                 progress: bool = False, grid: Grid | None = None, max_regrow: int = 8, **physics_kw) -> BatchResult:
     """Run ``scene_fn(dr=d)`` for every ``d`` in ``drs`` to ``t_end``, batched with ``jax.vmap`` (or one
     after the other with ``batched=False``), with a common capacity, grid and time step. The wall guard
     (``step.Physics.walls``) is off: its wall lines depend on the spacing. The members run the paper's wall rows
     (``wall="source"``): the default walls read the spacing through ``Physics.dr`` (the position flag's volume),
-    which the members share."""
+    which the members share.
+
+    ``grid``: the common neighbour grid in lattice units (default ``lattice_grid``). When a member exceeds a cell,
+    neighbour or surface-row capacity in a frame, the frame is thrown away for every member, the capacities that
+    overflowed are grown (``Grid.grown``), the frame is compiled again and re-run, as ``simulate`` does; at most
+    ``max_regrow`` times, then ``RuntimeError``. Batched and unbatched runs grow alike, so they end on the same
+    capacities."""
     drs = [float(d) for d in drs]
     if len(drs) < 1 or min(drs) <= 0:
         raise ValueError(f"drs: need at least one positive spacing, got {drs!r}")
@@ -94,45 +103,59 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     fine = scenes[int(np.argmin(drs))]
     n_frames, n_sub, dt = setup(fine, t_end, dt_out, cfl, **physics_kw)
     cap = max(s.counts()["total"] for s in scenes)
-    grid = lattice_grid(scenes, t_end)
+    grid = grid or lattice_grid(scenes, t_end)
     # the wall guard's lines differ from member to member (each spacing has its own wall rows), and
     # Physics is shared: batched runs go without it (``step.Physics.walls``)
     physics = physics_for(fine, **{"walls": None, **physics_kw})
-    step = make_step(physics, grid, dt)
     params = [Params(s.h_ratio * s.dr / fine.dr, s.nu, s.kernel_weight, length_unit=s.dr) for s in scenes]
     states = [with_coarse(State(s.particles(s.h_ratio, cap, None, s.kernel_weight), jnp.zeros(())), physics)
               for s in scenes]
-
-    def frame(state, p):
-        state, info = rollout(step, state, p, n_sub)
-        return state, info.cg_iterations, jnp.any(info.overflow), jnp.any(info.nonfinite)
-
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
-    t0 = time.perf_counter()
-    if batched:  # the member axis sharded over every device (padded to a multiple of their count)
-        members = [Members(len(scenes)).put((stack(states), stack(params)))]
-        fn = jax.jit(jax.vmap(frame)).lower(*members[0]).compile()
-    else:
-        members = list(zip(states, params))
-        fn = jax.jit(frame).lower(*members[0]).compile()
-    compile_s = time.perf_counter() - t0
+    # batched: the member axis sharded over every device (padded to a multiple of their count)
+    members = [Members(len(scenes)).put((stack(states), stack(params)))] if batched else list(zip(states, params))
+    compile_s = 0.0
+
+    def compiled(grid):
+        nonlocal compile_s
+        t0 = time.perf_counter()
+        frame = _frame(make_step(physics, grid, dt), n_sub)
+        fn = jax.jit(jax.vmap(frame) if batched else frame).lower(*members[0]).compile()
+        compile_s += time.perf_counter() - t0
+        return fn
+
+    fn = compiled(grid)
     frames = [[m[0].particles] for m in members]  # the particles of every frame (not the lists)
     its = [[] for _ in members]
-    runtime = 0.0
-    for f in range(n_frames):
-        for j, (st, p) in enumerate(members):
-            t0 = time.perf_counter()
-            st, it, ovf, bad = fn(st, p)
-            it = np.asarray(it)
-            runtime += time.perf_counter() - t0
-            if np.any(np.asarray(ovf)) or np.any(np.asarray(bad)):
-                raise RuntimeError(f"frame {f}: {'capacity overflow' if np.any(np.asarray(ovf)) else 'non-finite values'} "
-                                   "in a batched run (increase the capacities or run the spacing with simulate)")
-            members[j] = (st, p)
+    runtime, regrows, f = 0.0, 0, 0
+    while f < n_frames:
+        t0 = time.perf_counter()
+        outs = [fn(st, p) for st, p in members]
+        flags = [jax.tree_util.tree_map(np.asarray, o[1:]) for o in outs]
+        runtime += time.perf_counter() - t0
+        overflow = [any(bool(np.any(fl[1][q])) for fl in flags) for q in range(3)]  # cells, neighbours, surface
+        if any(overflow):
+            if regrows >= max_regrow:
+                raise RuntimeError(f"frame {f}: capacity still overflowing after {regrows} re-allocations in a batched "
+                                   f"run (cell_capacity={grid.cell_capacity}, max_neighbours={grid.max_neighbours}): "
+                                   "a member has blown up; run it with simulate to see why")
+            grid = grid.grown(*overflow)
+            regrows += 1
+            if progress:
+                print(f"[batch] frame {f}: capacity exceeded, re-allocated to cell_capacity={grid.cell_capacity}, "
+                      f"max_neighbours={grid.max_neighbours}, surface_share={grid.surface_share:.3g}; frame re-run",
+                      flush=True)
+            fn = compiled(grid)
+            continue
+        if any(np.any(fl[2]) for fl in flags):
+            raise RuntimeError(f"frame {f}: non-finite values in a batched run (run the spacing with simulate)")
+        for j, (out, fl) in enumerate(zip(outs, flags)):
+            st = out[0]
+            members[j] = (st, members[j][1])
             frames[j].append(st.particles)
-            its[j].append(it)
-        if progress and (f + 1) % max(1, n_frames // 10) == 0:
-            print(f"[batch] frame {f + 1}/{n_frames}  {runtime:.1f} s", flush=True)
+            its[j].append(fl[0])
+        f += 1
+        if progress and f % max(1, n_frames // 10) == 0:
+            print(f"[batch] frame {f}/{n_frames}  {runtime:.1f} s", flush=True)
     # diagnostics per member (static shapes depend on each scene's spacing)
     series = np.zeros((len(scenes), 3, n_frames + 1))
     cg = []
@@ -144,4 +167,16 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
         cg.append(np.concatenate([np.asarray(i[k] if batched else i).ravel() for i in (its[0] if batched else its[k])]))
     t = np.arange(n_frames + 1) * n_sub * dt
     return BatchResult(scenes, t, series[:, 0], series[:, 1], series[:, 2], dt, runtime, compile_s, np.stack(cg),
-                       batched)
+                       batched, grid)
+
+
+def _frame(step, n_sub: int):
+    """One frame of one member: ``(state, params) -> (state, CG iterations per step, (cell, neighbour, surface)
+    overflow, non-finite)``."""
+
+    def frame(state, p):
+        state, info = rollout(step, state, p, n_sub)
+        overflow = (jnp.any(info.cell_overflow), jnp.any(info.neighbour_overflow), jnp.any(info.surface_overflow))
+        return state, info.cg_iterations, overflow, jnp.any(info.nonfinite)
+
+    return frame

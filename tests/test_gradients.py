@@ -112,6 +112,38 @@ def test_vmap_over_spacings_equals_separate_runs():
     assert np.all(a.front[:, -1] > 1.2 * a.front[:, 0])  # every member collapsed
 
 
+def test_a_batch_that_overflows_mid_run_regrows_and_equals_the_separate_runs():
+    """A common grid whose neighbour capacity holds the lattice at rest but not the collapse (the initial largest
+    count) overflows mid-run (measured: at t = 0.065 s): the batch grows it, re-runs the frame and finishes, equal to the same members run one
+    after the other (which grow alike, to the same capacities) to 1e-12 m, and to the run that never overflowed to
+    1e-9 m. Without the regrow (``max_regrow=0``) the same batch stops. Catches a batch that stops at an overflow,
+    keeps the overflowed frame, or grows other capacities than the unbatched run."""
+    import dataclasses
+
+    from jaxsph.batch import lattice_grid
+    from jaxsph.kernels import Kernel
+    from jaxsph.neighbours import build_neighbours
+
+    fn = partial(dam_break, column=SMALL["column"], tank=SMALL["tank"], nu=0.0)
+    drs = [0.01, 0.0125]
+    scenes = [fn(dr=d) for d in drs]
+    g = lattice_grid(scenes, 0.1)
+    s = scenes[0]
+    P = s.particles(s.h_ratio)
+    at_rest = int(jnp.max(build_neighbours(P.pos / s.dr, P.mask, Kernel(s.kernel).support * s.h_ratio, g).count))
+    low = dataclasses.replace(g, max_neighbours=at_rest)
+    with pytest.raises(RuntimeError, match="overflowing after 0 re-allocations"):
+        run_spacings(fn, drs, 0.1, grid=low, max_regrow=0)
+    a = run_spacings(fn, drs, 0.1, grid=low)
+    b = run_spacings(fn, drs, 0.1, grid=low, batched=False)
+    ref = run_spacings(fn, drs, 0.1)
+    capacities = lambda r: (r.grid.cell_capacity, r.grid.max_neighbours, r.grid.surface_share)  # noqa: E731
+    assert a.grid.max_neighbours > at_rest and capacities(a) == capacities(b)
+    np.testing.assert_allclose(a.front, b.front, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.front, ref.front, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.height_left, ref.height_left, rtol=0, atol=1e-9)
+
+
 @pytest.mark.slow
 def test_batch_member_equals_a_plain_simulate_run():
     """The finest member of a batched spacing sweep (``run_spacings``: one vmapped rollout with a common

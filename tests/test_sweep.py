@@ -31,8 +31,16 @@ SCRIPT = textwrap.dedent("""
     fn = partial(dam_break, column=(0.06, 0.12), tank=(0.2, 0.15), nu=0.0)
     a = run_spacings(fn, [0.01, 0.0125, 0.015], 0.02, dt_out=0.01)
     b = run_spacings(fn, [0.01, 0.0125, 0.015], 0.02, dt_out=0.01, batched=False)
+    import dataclasses
+    from jaxsph.batch import lattice_grid
+    drs = [0.01, 0.0125, 0.015]
+    low = dataclasses.replace(lattice_grid([fn(dr=d) for d in drs], 0.02), max_neighbours=12)  # overflows at once
+    c = run_spacings(fn, drs, 0.02, dt_out=0.01, grid=low)
+    d = run_spacings(fn, drs, 0.02, dt_out=0.01, grid=low, batched=False)
     print(json.dumps({"devices": len(jax.devices()), "sweep": [float(v) for v in out], "one": one,
-                      "batched": a.front.tolist(), "sequential": b.front.tolist()}))
+                      "batched": a.front.tolist(), "sequential": b.front.tolist(),
+                      "regrown": c.front.tolist(), "regrown_sequential": d.front.tolist(),
+                      "neighbours": [c.grid.max_neighbours, d.grid.max_neighbours]}))
 """)
 
 
@@ -40,8 +48,9 @@ def test_sweep_over_two_host_devices_equals_the_members_one_by_one():
     """In a process with two CPU devices (``--xla_force_host_platform_device_count=2``): the fit's loss at three
     points by ``sweep`` (two calls of two members, one per device, the last padded) equals each point's loss from its
     own ``jit``, to 1e-12; three spacings batched by ``run_spacings`` (their member axis sharded over both devices,
-    padded to four) equal the same members run one after the other, to 1e-9 m. Catches members mixed up between
-    devices, the padding member returned, or a sharded program that computes something else."""
+    padded to four) equal the same members run one after the other, to 1e-9 m, also from a grid whose neighbour
+    capacity overflows at once (both grow it alike). Catches members mixed up between devices, the padding member
+    returned, a sharded program that computes something else, or a sharded batch that stops at an overflow."""
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -52,6 +61,10 @@ def test_sweep_over_two_host_devices_equals_the_members_one_by_one():
     np.testing.assert_allclose(r["sweep"], r["one"], rtol=1e-12, atol=0)
     assert np.shape(r["batched"]) == (3, 3)
     np.testing.assert_allclose(r["batched"], r["sequential"], rtol=0, atol=1e-9)
+    # a common grid too small from the start: both grow it alike, and the sharded batch still equals the members
+    assert r["neighbours"][0] == r["neighbours"][1] > 12
+    np.testing.assert_allclose(r["regrown"], r["regrown_sequential"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r["regrown"], r["batched"], rtol=0, atol=1e-9)
 
 
 def test_sweep_keeps_the_order_of_a_pytree_of_members():
