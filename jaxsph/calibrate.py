@@ -44,7 +44,7 @@ from .simulate import rollout
 from .step import Params, State, kernel_and_h, make_step, with_coarse
 from .sweep import sweep
 
-__all__ = ["smooth_front", "FrontModel", "front_model", "front_error", "front_loss", "calibrate", "main"]
+__all__ = ["smooth_front", "FrontModel", "front_model", "front_error", "front_loss", "swept_losses", "calibrate", "main"]
 
 
 def smooth_front(pos, kind, dr: float, tau: float | None = None):
@@ -338,6 +338,30 @@ class Objective(eqx.Module):
         return self.error(front), info
 
 
+def swept_losses(obj: Objective, pts, progress=None, max_regrow: int = 4) -> list[float]:
+    """``obj``'s loss at every row of ``pts`` ``(m, d)`` (box coordinates), by ``sweep`` over the devices. The members
+    whose run exceeded a capacity (``FrontModel`` cannot grow one inside a run) are run again on a model whose grid
+    has every capacity grown (``Grid.grown``), as ``simulate`` does; after ``max_regrow`` growths, ``RuntimeError``."""
+    pts = np.asarray(pts, float)
+    losses = np.full(len(pts), np.nan)
+    todo = np.arange(len(pts))
+    for grown in range(max_regrow + 1):
+        out, overflow = sweep(lambda u, obj=obj: (lambda v, info: (v, info["overflow"]))(*obj(u)), pts[todo],
+                              progress=progress)
+        losses[todo] = out
+        todo = todo[np.asarray(overflow, bool)]
+        if len(todo) == 0:
+            return [float(v) for v in losses]
+        if grown == max_regrow:
+            break
+        g = obj.model.grid
+        obj = dataclasses.replace(obj, model=dataclasses.replace(obj.model, grid=g.grown(True, True, True)))
+        if progress:
+            progress(f"  sweep: {len(todo)} member(s) exceeded a capacity; re-run on a grown grid "
+                     f"(cell_capacity={obj.model.grid.cell_capacity}, max_neighbours={obj.model.grid.max_neighbours})")
+    raise RuntimeError(f"sweep: {len(todo)} member(s) still exceed a capacity after {max_regrow} growths")
+
+
 def objective(dr: float, t_end: float, fit=DEFAULT_FIT, kernel: str = "cubic+wendland",
               dataset: str = "ko1996_front_pysph", filter_every: int = 1) -> Objective:
     """The calibration objective on case 1 at ``dr`` to ``t_end``: ``front_error`` of the soft front against
@@ -450,7 +474,7 @@ def calibrate(dr: float = 0.008, t_end: float = 0.42, fit=DEFAULT_FIT, steps: in
     if baseline:
         n = max(1, int(round(evaluations)))
         pts = latin_hypercube(n, len(fit), seed)
-        losses = [float(v) for v in sweep(lambda u: plain(u)[0], pts, progress=progress)]
+        losses = swept_losses(plain, pts, progress)
         k = int(np.argmin(losses))
         out["baseline"] = {"method": "latin hypercube", "samples": n, "evaluations": n, "best_loss": losses[k],
                            "best_params": _named(obj, jnp.asarray(pts[k])), "seed": seed}

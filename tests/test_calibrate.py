@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph.calibrate import PARAMETERS, calibrate, gradient_check, latin_hypercube, objective
+from jaxsph.calibrate import PARAMETERS, calibrate, gradient_check, latin_hypercube, objective, swept_losses
 from jaxsph.cli import main
 
 FIT = ("gate_speed", "nu", "kernel_weight")
@@ -132,3 +132,19 @@ def test_bad_params_file_is_a_named_error(tmp_path, capsys):
         assert main(["run", "koshizuka-oka", "--params", str(f), "--out", str(tmp_path)]) == 2
         err = capsys.readouterr().err
         assert "--params" in err and word in err, err
+
+
+@pytest.mark.slow
+def test_a_sweep_whose_members_overflow_regrows_and_gives_their_losses():
+    """The Latin-hypercube baseline's sweep (``swept_losses``) on a model whose neighbour capacity is too small for
+    the lattice: the members overflow, are re-run on a grown grid and give the losses of the model with enough
+    capacity, to 1e-9 relative; without the regrow (``max_regrow=0``) the sweep stops. Catches a baseline that keeps
+    the loss of a run that overflowed."""
+    obj = objective(0.016, 0.02, ("nu", "kernel_weight"), filter_every=0)
+    small = dataclasses.replace(obj, model=dataclasses.replace(
+        obj.model, grid=dataclasses.replace(obj.model.grid, max_neighbours=8)))
+    pts = np.array([[0.2, 0.5], [0.8, 0.1]])
+    with pytest.raises(RuntimeError, match="still exceed a capacity after 0 growths"):
+        swept_losses(small, pts, max_regrow=0)
+    want = [float(jax.jit(lambda u: obj(u)[0])(jnp.asarray(p))) for p in pts]
+    np.testing.assert_allclose(swept_losses(small, pts), want, rtol=1e-9, atol=0)
