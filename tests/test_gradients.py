@@ -137,8 +137,8 @@ def test_a_batch_that_overflows_mid_run_regrows_and_equals_the_separate_runs():
     a = run_spacings(fn, drs, 0.1, grid=low)
     b = run_spacings(fn, drs, 0.1, grid=low, batched=False)
     ref = run_spacings(fn, drs, 0.1)
-    capacities = lambda r: (r.grid.cell_capacity, r.grid.max_neighbours, r.grid.surface_share)  # noqa: E731
-    assert a.grid.max_neighbours > at_rest and capacities(a) == capacities(b)
+    capacities = lambda r: (r.grids[0].cell_capacity, r.grids[0].max_neighbours, r.grids[0].surface_share)  # noqa: E731
+    assert a.grids[0].max_neighbours > at_rest and capacities(a) == capacities(b)
     np.testing.assert_allclose(a.front, b.front, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.front, ref.front, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.height_left, ref.height_left, rtol=0, atol=1e-9)
@@ -155,8 +155,21 @@ def test_batch_member_equals_a_plain_simulate_run():
     fn = partial(dam_break, column=SMALL["column"], tank=SMALL["tank"], nu=0.0)
     a = run_spacings(fn, [0.01, 0.015], 0.05, batched=True)
     r = simulate(fn(dr=0.01), t_end=0.05, progress=False, walls=None, wall="source")
-    assert r.dt == pytest.approx(a.dt, rel=1e-12)
+    assert r.dt == pytest.approx(a.dt[0], rel=1e-12)
     np.testing.assert_allclose(a.front[0], r.front, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.height_left[0], r.height_left, rtol=0, atol=1e-9)
     assert a.front[0, -1] > 1.2 * a.front[0, 0]
 
+
+
+def test_batches_pair_neighbouring_spacings():
+    """``batch_groups`` puts every spacing in exactly one batch of at least two (but for a single spacing), with its
+    neighbours in spacing. Catches a batch of one, a member run twice or left out, or far spacings padded together."""
+    from jaxsph.batch import batch_groups
+
+    assert batch_groups([0.003, 0.004, 0.006, 0.008]) == [[0, 1], [2, 3]]
+    assert batch_groups([0.008, 0.003, 0.006, 0.004, 0.005]) == [[1, 3], [4, 2, 0]]
+    assert batch_groups([0.01]) == [[0]]
+    for n in range(2, 9):
+        groups = batch_groups(list(np.linspace(0.01, 0.002, n)))
+        assert min(len(g) for g in groups) >= 2 and sorted(sum(groups, [])) == list(range(n))

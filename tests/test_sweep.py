@@ -40,7 +40,7 @@ SCRIPT = textwrap.dedent("""
     print(json.dumps({"devices": len(jax.devices()), "sweep": [float(v) for v in out], "one": one,
                       "batched": a.front.tolist(), "sequential": b.front.tolist(),
                       "regrown": c.front.tolist(), "regrown_sequential": d.front.tolist(),
-                      "neighbours": [c.grid.max_neighbours, d.grid.max_neighbours]}))
+                      "neighbours": [c.grids[0].max_neighbours, d.grids[0].max_neighbours]}))
 """)
 
 
