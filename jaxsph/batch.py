@@ -122,6 +122,9 @@ def run_spacings(scene_fn, drs, t_end: float, dt_out: float = 0.005, cfl: float 
     dt, cg, grids = np.zeros(len(scenes)), [None] * len(scenes), [None] * len(scenes)
     runtime = compile_s = 0.0
     for g in groups:
+        if progress:
+            print(f"[batch] spacings {', '.join(f'{drs[k]:g}' for k in g)} m ({'one vmap call' if batched else 'one by one'})",
+                  flush=True)
         run = _run_batch([scenes[k] for k in g], t_end, dt_out, cfl, batched, progress, grid, max_regrow, physics_kw)
         for j, k in enumerate(g):
             series[k], dt[k], cg[k], grids[k] = run["series"][j], run["dt"], run["cg"][j], run["grid"]
