@@ -16,7 +16,8 @@ member is padded to a size and stepped at a time step near its own. The members 
 A capacity that one member exceeds grows for its whole batch and the frame is re-run (as ``simulate`` does). The
 member axis is sharded over every available device (``sweep.Members``), so several GPUs (or hosts) each run
 their share of the spacings in the same call. ``run_spacings(..., batched=False)`` runs the same members one
-after the other with the same grid and time step: the batched result equals it to round-off (tested).
+after the other with the same grid and time step: the batched program sums in another order, so the two agree to
+round-off over a short run (tested) and drift apart as the flow amplifies it (docs/performance.md).
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -345,9 +346,12 @@ def swept_losses(obj: Objective, pts, progress=None, max_regrow: int = 4) -> lis
     pts = np.asarray(pts, float)
     losses = np.full(len(pts), np.nan)
     todo = np.arange(len(pts))
+    def loss_and_overflow(obj, u):
+        loss, info = obj(u)
+        return loss, info["overflow"]
+
     for grown in range(max_regrow + 1):
-        out, overflow = sweep(lambda u, obj=obj: (lambda v, info: (v, info["overflow"]))(*obj(u)), pts[todo],
-                              progress=progress)
+        out, overflow = sweep(functools.partial(loss_and_overflow, obj), pts[todo], progress=progress)
         losses[todo] = out
         todo = todo[np.asarray(overflow, bool)]
         if len(todo) == 0:

@@ -161,7 +161,6 @@ def test_batch_member_equals_a_plain_simulate_run():
     assert a.front[0, -1] > 1.2 * a.front[0, 0]
 
 
-
 def test_batches_pair_neighbouring_spacings():
     """``batch_groups`` puts every spacing in exactly one batch of at least two (but for a single spacing), with its
     neighbours in spacing. Catches a batch of one, a member run twice or left out, or far spacings padded together."""
